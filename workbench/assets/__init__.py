@@ -1,0 +1,1 @@
+"""Characters and motions the workbench can load or generate."""
