@@ -46,7 +46,7 @@ def save_character(character: Character, outdir: str | os.PathLike, *, stem: str
         ``{"dae": ..., "bvh": ..., "obj": ...}``.
     """
     from ..skinning import bake_rest_rotations
-    from .bvh import write_bvh
+    from .bvh import channels_for_motion, write_bvh
     from .collada import write_collada
     from .obj import write_obj
 
@@ -57,6 +57,7 @@ def save_character(character: Character, outdir: str | os.PathLike, *, stem: str
     write_obj(paths["obj"], character.mesh)
     if character.motion is not None:
         skeleton, motion = bake_rest_rotations(character.skeleton, character.motion)
+        skeleton = channels_for_motion(skeleton, motion)     # positions where the motion moves a joint
         paths["bvh"] = outdir / f"{stem}.bvh"
         write_bvh(paths["bvh"], skeleton, motion)
     return paths
