@@ -172,9 +172,9 @@ def generate_motion(skeleton: Skeleton, name: str = "walk", *, n_frames: int | N
     leg = _leg_length(skeleton, roles)
     g = roles.get
 
-    # Arms hang down from the T/A rest pose a little for every motion.
+    # Arms come down from the rest A-pose (about 40 deg from vertical) for every motion.
     for side, sign in (("L", 1.0), ("R", -1.0)):
-        pose.rotate(g(f"upper_arm.{side}"), forward, np.full(n, -sign * 20.0))
+        pose.rotate(g(f"upper_arm.{side}"), forward, np.full(n, -sign * 28.0))
 
     if name == "walk":
         phase = 2 * np.pi * t / 1.0                        # one gait cycle per second
@@ -195,7 +195,7 @@ def generate_motion(skeleton: Skeleton, name: str = "walk", *, n_frames: int | N
     elif name == "wave":
         raise_ = np.clip(t / 0.4, 0, 1)
         raise_ = raise_ * raise_ * (3 - 2 * raise_)           # smoothstep into the pose
-        pose.rotate(g("upper_arm.R"), forward, 20.0 - 150.0 * raise_)      # abduct the right arm overhead
+        pose.rotate(g("upper_arm.R"), forward, 28.0 - 150.0 * raise_)      # abduct the right arm overhead
         pose.rotate(g("lower_arm.R"), forward, -40.0 * raise_ + 25.0 * raise_ * np.sin(2 * np.pi * 1.5 * t))
         pose.rotate(g("hand.R"), forward, 15.0 * raise_ * np.sin(2 * np.pi * 1.5 * t + 0.6))
         pose.rotate(g("head"), up, -10.0 * raise_)

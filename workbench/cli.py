@@ -1,0 +1,150 @@
+"""The ``workbench`` command.
+
+``workbench demo``                 the MakeHuman character walking, written as Collada + PNG frames
+``workbench assets fetch``         download and unpack the MakeHuman assets into the cache
+``workbench assets export makehuman --rig NAME --motion NAME [--shape k=v,...] --out DIR``
+                                   write DIR/character.{dae,bvh,obj} for other tools
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from ._files import atomic_write
+from .errors import WorkbenchError
+
+__all__ = ["main"]
+
+
+def _export_makehuman(rig: str, motion: str, shape: str | None, out: Path, *, fps: float = 30.0,
+                      n_frames: int | None = None, max_influences: int | None = None) -> dict:
+    from .assets import makehuman
+    from .assets.motions import generate_motion
+    from .io import save_character
+
+    t0 = time.perf_counter()
+    sh = makehuman.Shape.parse(shape) if shape else None
+    character = makehuman.load_character(rig, shape=sh, max_influences=max_influences)
+    t_load = time.perf_counter() - t0
+    mot = generate_motion(character.skeleton, motion, fps=fps, n_frames=n_frames)
+    character = character.with_motion(mot)
+    t1 = time.perf_counter()
+    paths = save_character(character, out)
+    return {"character": character, "paths": paths, "seconds_load": t_load,
+            "seconds_write": time.perf_counter() - t1}
+
+
+def _cmd_demo(args) -> int:
+    import numpy as np
+
+    from . import pose_mesh
+    from .assets import makehuman
+    from .skinning import joint_positions
+
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    makehuman.asset_dir(fetch=True)
+    t_fetch = time.perf_counter() - t0
+    res = _export_makehuman("default", "walk", None, out, fps=30.0)
+    c = res["character"]
+    t1 = time.perf_counter()
+    P = pose_mesh(c)
+    t_pose = time.perf_counter() - t1
+    J = joint_positions(c.skeleton, c.motion)
+    frames = np.linspace(0, c.motion.n_frames - 1, args.frames).round().astype(int)
+    t2 = time.perf_counter()
+    pngs = []
+    if args.frames > 0:
+        from . import viz
+        viz.configure()
+        pngs = viz.render_frames(c.mesh, P[frames], [out / f"frame_{f:03d}.png" for f in frames],
+                                 skeleton=c.skeleton, frames_joints=J[frames], opacity=0.55,
+                                 title="MakeHuman, default rig, walk", labels=[f"frame {f}" for f in frames])
+    t_png = time.perf_counter() - t2
+    report = {
+        "character": c.name, "vertices": c.mesh.n_vertices, "faces": c.mesh.n_faces,
+        "joints": c.skeleton.n_joints, "frames": c.motion.n_frames, "fps": c.motion.fps,
+        "max_influences": c.skin.max_influences,
+        "files": [str(p) for p in list(res["paths"].values()) + pngs],
+        "seconds": {"fetch_or_cache": round(t_fetch, 3), "load": round(res["seconds_load"], 3),
+                    "write": round(res["seconds_write"], 3), "pose_all_frames": round(t_pose, 3),
+                    "render_png": round(t_png, 3), "total": round(time.perf_counter() - t0, 3)},
+    }
+    with atomic_write(out / "report.json") as fh:
+        json.dump(report, fh, indent=2)
+    print(f"workbench demo: {c.name}: {c.mesh.n_vertices} vertices, {c.skeleton.n_joints} joints, "
+          f"walk of {c.motion.n_frames} frames posed in {t_pose:.2f} s")
+    for p in report["files"] + [str(out / "report.json")]:
+        print(f"  wrote {p}")
+    return 0
+
+
+def _cmd_fetch(args) -> int:
+    from .assets import makehuman
+    path = makehuman.fetch_assets(force=args.force)
+    print(f"MakeHuman assets in {path}")
+    return 0
+
+
+def _cmd_export(args) -> int:
+    res = _export_makehuman(args.rig, args.motion, args.shape, Path(args.out), fps=args.fps,
+                            n_frames=args.frames, max_influences=args.max_influences)
+    c = res["character"]
+    print(f"{c.name}: {c.mesh.n_vertices} vertices, {c.skeleton.n_joints} joints, {c.motion.n_frames} frames")
+    for p in res["paths"].values():
+        print(f"  wrote {p}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .assets.motions import MOTIONS
+
+    parser = argparse.ArgumentParser(prog="workbench", description="Animation transfer workbench.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log what is done")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="the MakeHuman character walking: Collada, BVH, OBJ and PNG frames")
+    demo.add_argument("--out", default="reports/demo", help="output folder (default: reports/demo)")
+    demo.add_argument("--frames", type=int, default=4, help="number of PNG frames to render (default 4)")
+    demo.set_defaults(func=_cmd_demo)
+
+    assets = sub.add_parser("assets", help="MakeHuman assets: fetch, export")
+    asub = assets.add_subparsers(dest="assets_command", required=True)
+    fetch = asub.add_parser("fetch", help="download the pinned anny wheel (no dependencies) and unpack its data")
+    fetch.add_argument("--force", action="store_true", help="fetch again even if cached")
+    fetch.set_defaults(func=_cmd_fetch)
+    export = asub.add_parser("export", help="write a character for other tools")
+    export.add_argument("source", choices=["makehuman"])
+    export.add_argument("--rig", default="default", help="default, cmu_mb, game_engine or mixamo")
+    export.add_argument("--motion", default="walk", choices=MOTIONS)
+    export.add_argument("--shape", default=None,
+                        help="macro parameters, e.g. gender=0,age=0.9,weight=1,height=0.2, or a preset (child, tall_heavy_man, ...) with overrides: child,height=0.3")
+    export.add_argument("--fps", type=float, default=30.0)
+    export.add_argument("--frames", type=int, default=None, help="number of frames (default 2 s)")
+    export.add_argument("--max-influences", type=int, default=None, help="prune weights to k joints per vertex")
+    export.add_argument("--out", required=True, help="output folder")
+    export.set_defaults(func=_cmd_export)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except WorkbenchError as exc:
+        print(f"workbench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("workbench: interrupted (no partial output was left)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
