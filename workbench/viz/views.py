@@ -210,6 +210,9 @@ def motion_player(mesh: Mesh, frames_V: np.ndarray, *, skeleton: Skeleton | None
         if bones is not None:
             bones.points = frames_joints[i]
             dots.points = frames_joints[i]
+        if "Normals" in surface.point_data:             # smooth shading: keep the lighting right
+            surface.compute_normals(cell_normals=False, split_vertices=False, inplace=True)
+        p.render()
         img = p.screenshot(return_img=True)
         from PIL import Image
         buf = io.BytesIO()
