@@ -6,6 +6,7 @@ on first use by ``fetch_assets``; if a copy of the pinned wheel sits at
 ``/tmp/anny/anny-0.6.2-py3-none-any.whl`` it is used instead of pip.
 """
 
+import hashlib
 import gzip
 import json
 import os
@@ -137,9 +138,15 @@ def test_extraction_keeps_only_the_asset_folders(tmp_path):
     assert sorted(p.name for p in dest.iterdir()) == ["mpfb2", "topology"]
 
 
-@pytest.mark.skipif(not LOCAL_WHEEL.is_file(), reason="needs a local copy of the wheel")
 def test_fetch_from_local_wheel_is_atomic_and_forceable(tmp_path, monkeypatch):
-    monkeypatch.setenv(mh.ENV_WHEEL, str(LOCAL_WHEEL))
+    # A small wheel with the asset folders; the pinned hash is patched to its own, so no network is used.
+    whl = tmp_path / mh.ANNY_WHEEL
+    with zipfile.ZipFile(whl, "w") as zf:
+        for name in ("mpfb2/3dobjs/base.obj", "mpfb2/targets/macrodetails/macro.json",
+                     "mpfb2/rigs/standard/rig.default.json", "topology/a.obj"):
+            zf.writestr(f"anny/data/{name}", "x\n")
+    monkeypatch.setattr(mh, "ANNY_SHA256", hashlib.sha256(whl.read_bytes()).hexdigest())
+    monkeypatch.setenv(mh.ENV_WHEEL, str(whl))
     cache = tmp_path / "cache"
     folder = mh.fetch_assets(cache_dir=cache)
     assert folder == cache / "anny-0.6.2"
