@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PY=${PYTHON:-python3}
-APT_PACKAGES="libassimp5 libgl1 libegl1 libosmesa6 libxrender1"
+APT_PACKAGES="libassimp5 libgl1 libegl1 libosmesa6 libxrender1 libsuitesparse-dev"
 
 missing=""
 for pkg in $APT_PACKAGES; do

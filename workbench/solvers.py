@@ -1,0 +1,1080 @@
+"""Quadratic energies and their solvers: sparse direct solve, and nlopt L-BFGS with a preconditioner.
+
+Every energy of the correspondence stage (E_fair, E_fit in DESIGN.md), with the
+previous outer iterate, the landmarks and the closest points held fixed, is a
+quadratic in the vertex positions ``X (n, 3)``:
+
+    E(X) = tr(X^T A X) - 2 tr(B^T X) + c,        grad E(X) = 2 (A X - B),
+
+with ``A (n, n)`` sparse, symmetric positive (semi-)definite. A
+:class:`QuadraticEnergy` keeps both that expanded form (for factorising and
+solving) and its terms, e.g. ``sum_i A_i ||Lap x_i||^2`` as a weighted
+least-squares term, from which value and gradient are evaluated: on the
+13k-vertex body the expanded ``tr(X^T A X)`` is only good to ~3e-8 relative
+(its summands are ~1e8 times the result), the sum of squared residuals to
+~1e-14, which is what lets L-BFGS be checked against the direct solve to 1e-8
+and better. So
+
+* :func:`solve_direct` gives the exact minimiser ``A X = B`` by a sparse
+  Cholesky factorisation: the reference that L-BFGS results are checked
+  against, and the floor of their cost;
+* :func:`minimize_lbfgs` runs nlopt's ``LD_LBFGS`` on any smooth energy with an
+  analytic gradient. On a bi-Laplacian energy plain L-BFGS is hopeless (the
+  condition number grows like ``n^2``), so it takes a ``preconditioner``: a
+  :class:`Factor` ``A0 = R^T R`` of the mesh's fixed operator, factorised once
+  and reused by every outer iteration. L-BFGS then works on ``Y = R X``, where
+  the Hessian it sees is ``R^-T A R^-1``: the identity plus a low-rank part when
+  ``A`` differs from ``A0`` by a few landmark terms.
+
+:func:`factorize` chooses the factorisation: CHOLMOD (scikit-sparse, simplicial
+LDL^T with AMD ordering) when it is installed, else SuperLU (``scipy splu``,
+symmetric mode, no pivoting, ``MMD_AT_PLUS_A`` ordering); both give the
+triangular factor that the change of variables needs. Measured on the
+MakeHuman body's ``L M^-1 L + M`` (2 cores, :func:`benchmark_factorizations`):
+CHOLMOD 0.04 s at 13k vertices, 0.38 s at 54k; splu 0.06 s / 0.56 s (with
+COLAMD 0.16 s / 1.0 s); cholespy 0.13 s / 0.78 s, and it has no triangular
+solves, so it cannot precondition.
+
+On :func:`fairing_like_problem` (:func:`benchmark_solvers`), preconditioned
+L-BFGS reaches the direct solve's energy to ~1e-12 in 34-61 evaluations
+(0.47 s at 13k vertices, 4.3 s at 54k, about half of it nlopt's own
+bookkeeping), plain L-BFGS is still 40x-120x above the minimum after 1000
+evaluations; the direct solve takes 0.05 s / 0.48 s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Callable
+
+import nlopt
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .errors import WorkbenchError
+
+__all__ = [
+    "LeastSquaresTerm", "QuadraticEnergy", "Factor", "FACTORIZATION_METHODS", "factorize", "SolveInfo", "solve_direct",
+    "change_of_variables", "minimize_lbfgs", "fairing_like_problem", "benchmark_factorizations",
+    "benchmark_solvers",
+]
+
+FACTORIZATION_METHODS = ("auto", "cholmod", "splu")
+_SYMMETRY_TOL = 1e-10
+_SINGULAR_PIVOT = 1e-13
+
+
+# ------------------------------------------------------------------- energies
+def _sparse_square(A, what: str) -> sp.csr_matrix:
+    if not sp.issparse(A):
+        A = np.asarray(A, dtype=np.float64)
+        if A.ndim != 2:
+            raise WorkbenchError(f"{what}: expected a square matrix, got shape {A.shape}")
+    A = sp.csr_matrix(A, dtype=np.float64)
+    if A.shape[0] != A.shape[1]:
+        raise WorkbenchError(f"{what}: expected a square matrix, got shape {A.shape}")
+    if not np.all(np.isfinite(A.data)):
+        raise WorkbenchError(f"{what}: the matrix has non-finite entries")
+    return A
+
+
+def _check_symmetric(A: sp.csr_matrix, what: str) -> None:
+    if A.nnz == 0:
+        return
+    asym = abs(A - A.T).max()
+    if asym > _SYMMETRY_TOL * abs(A).max():
+        raise WorkbenchError(f"{what}: expected a symmetric matrix, |A - A^T| reaches {asym:.3g}")
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class LeastSquaresTerm:
+    """``E(X) = sum_k w_k ||(S X)_k - T_k||^2``, evaluated from its residuals.
+
+    Expanded, ``A = S^T W S``, ``B = S^T W T``, ``c = sum_k w_k ||T_k||^2``;
+    but ``tr(X^T A X)`` of a bi-Laplacian cancels catastrophically (its terms
+    are ~1e8 times the result on a 13k-vertex body, so the energy is only good
+    to ~1e-8 relative), while the sum of weighted squared residuals is good
+    to rounding. :class:`QuadraticEnergy` keeps its terms for that reason.
+
+    Parameters
+    ----------
+    S : (K, n) sparse float64
+    T : (K, d) float64
+    weights : (K,) float64
+        Non-negative.
+    name : str
+    """
+
+    S: sp.csr_matrix
+    T: np.ndarray
+    weights: np.ndarray
+    name: str = ""
+
+    def __post_init__(self):
+        S = sp.csr_matrix(self.S, dtype=np.float64)
+        if not np.all(np.isfinite(S.data)):
+            raise WorkbenchError(f"{self.name or 'least-squares term'}: S has non-finite entries")
+        T = np.asarray(self.T, dtype=np.float64)
+        if T.ndim != 2 or T.shape[0] != S.shape[0] or not np.all(np.isfinite(T)):
+            raise WorkbenchError(f"{self.name or 'least-squares term'}: T: expected finite values of "
+                                 f"shape ({S.shape[0]}, d), got {T.shape}")
+        w = np.asarray(self.weights, dtype=np.float64)
+        if w.shape != (S.shape[0],) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise WorkbenchError(f"{self.name or 'least-squares term'}: weights: expected {S.shape[0]} "
+                                 "finite values >= 0")
+        object.__setattr__(self, "S", S)
+        object.__setattr__(self, "T", _frozen(T))
+        object.__setattr__(self, "weights", _frozen(w))
+
+    @property
+    def n(self) -> int:
+        return self.S.shape[1]
+
+    @property
+    def dim(self) -> int:
+        return self.T.shape[1]
+
+    def expanded(self) -> tuple[sp.csr_matrix, np.ndarray, float]:
+        """``(A, B, c)`` of the expanded form."""
+        WS = sp.diags_array(self.weights) @ self.S
+        A = sp.csr_matrix(self.S.T @ WS)
+        A = sp.csr_matrix((A + A.T) * 0.5)
+        return A, np.asarray(WS.T @ self.T), float(np.sum(self.weights * np.einsum("kd,kd->k", self.T, self.T)))
+
+    def value_and_gradient(self, X: np.ndarray) -> tuple[float, np.ndarray]:
+        r = self.S @ X - self.T
+        wr = self.weights[:, None] * r
+        return float(np.sum(r * wr)), 2.0 * np.asarray(self.S.T @ wr)
+
+    def scaled(self, weight: float) -> "LeastSquaresTerm":
+        return LeastSquaresTerm(self.S, self.T, self.weights * weight, name=self.name)
+
+
+@dataclass(frozen=True, eq=False)
+class _ExpandedTerm:
+    """``tr(X^T A X) - 2 tr(B^T X) + c`` evaluated as written."""
+
+    A: sp.csr_matrix
+    B: np.ndarray
+    c: float
+    name: str = ""
+
+    def expanded(self):
+        return self.A, self.B, self.c
+
+    def value_and_gradient(self, X):
+        AX = self.A @ X
+        return float(np.sum(X * AX) - 2.0 * np.sum(self.B * X) + self.c), 2.0 * (AX - self.B)
+
+    def scaled(self, weight: float) -> "_ExpandedTerm":
+        return _ExpandedTerm(self.A * weight, self.B * weight, self.c * weight, name=self.name)
+
+
+@dataclass(frozen=True, eq=False)
+class QuadraticEnergy:
+    """``E(X) = tr(X^T A X) - 2 tr(B^T X) + c`` for ``X (n, d)``, a sum of named terms.
+
+    ``A``, ``B``, ``c`` are the expanded form (for direct solves and
+    factorisations); the value and gradient are summed over :attr:`terms`,
+    least-squares terms from their residuals (accurate to rounding, see
+    :class:`LeastSquaresTerm`). Build energies with
+    :meth:`least_squares`, ``+`` and :meth:`scaled` (or ``weight * E``).
+
+    Parameters
+    ----------
+    A : (n, n) sparse (or dense) float64
+        Symmetric positive semi-definite.
+    B : (n, d) float64, optional
+        Zero (with ``d = 3``) by default.
+    c : float
+        The constant, so that a sum of squares is reported with its true value.
+    name : str
+        For reports.
+    terms : tuple, optional
+        Filled by the constructors; by default one term, ``(A, B, c)`` as given.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse as sp
+    >>> E = QuadraticEnergy(sp.identity(2), np.ones((2, 3)), 6.0)      # ||X - 1||^2
+    >>> E.value(np.ones((2, 3))), E.gradient(np.zeros((2, 3))).tolist()[0]
+    (0.0, [-2.0, -2.0, -2.0])
+    """
+
+    A: sp.csr_matrix
+    B: np.ndarray | None = None
+    c: float = 0.0
+    name: str = ""
+    terms: tuple = ()
+
+    def __post_init__(self):
+        A = _sparse_square(self.A, "QuadraticEnergy.A")
+        _check_symmetric(A, "QuadraticEnergy.A")
+        B = np.zeros((A.shape[0], 3)) if self.B is None else np.asarray(self.B, dtype=np.float64)
+        if B.ndim != 2 or B.shape[0] != A.shape[0]:
+            raise WorkbenchError(f"QuadraticEnergy.B: expected shape ({A.shape[0]}, d), got {B.shape}")
+        if not np.all(np.isfinite(B)):
+            raise WorkbenchError("QuadraticEnergy.B: non-finite values")
+        c = float(self.c)
+        if not np.isfinite(c):
+            raise WorkbenchError(f"QuadraticEnergy.c: expected a finite number, got {c}")
+        B = _frozen(B)
+        terms = tuple(self.terms) or (_ExpandedTerm(A, B, c, self.name),)
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "c", c)
+        object.__setattr__(self, "terms", terms)
+
+    @classmethod
+    def least_squares(cls, S, T, *, weights=None, name: str = "") -> "QuadraticEnergy":
+        """``E(X) = sum_k w_k ||(S X)_k - T_k||^2``: ``A = S^T W S``, ``B = S^T W T``, ``c = sum_k w_k ||T_k||^2``.
+
+        Parameters
+        ----------
+        S : (K, n) sparse or dense float64
+            Selects or combines vertices (landmark rows with barycentric
+            entries, the identity, ``Lap = M^-1 L``).
+        T : (K, d) float64
+            Targets.
+        weights : (K,) float64, optional
+            Non-negative; 1 by default.
+
+        Examples
+        --------
+        >>> import numpy as np, scipy.sparse as sp
+        >>> S = sp.csr_matrix(([1.0], ([0], [1])), shape=(1, 3))        # picks vertex 1
+        >>> E = QuadraticEnergy.least_squares(S, [[1.0, 2.0, 3.0]], weights=[2.0])
+        >>> E.value(np.zeros((3, 3)))
+        28.0
+        """
+        S = sp.csr_matrix(S, dtype=np.float64)
+        w = np.ones(S.shape[0]) if weights is None else weights
+        term = LeastSquaresTerm(S, T, w, name=name)
+        A, B, c = term.expanded()
+        return cls(A, B, c, name=name, terms=(term,))
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def dim(self) -> int:
+        return self.B.shape[1]
+
+    def _check_x(self, X) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        if X.shape != self.B.shape:
+            raise WorkbenchError(f"{self.name or 'energy'}: expected X of shape {self.B.shape}, got {X.shape}")
+        return X
+
+    def value(self, X) -> float:
+        """``E(X)``."""
+        return self.value_and_gradient(X)[0]
+
+    def gradient(self, X) -> np.ndarray:
+        """``(n, d)``: ``2 (A X - B)``."""
+        return self.value_and_gradient(X)[1]
+
+    def value_and_gradient(self, X) -> tuple[float, np.ndarray]:
+        """``(E(X), 2 (A X - B))``, summed over the terms."""
+        X = self._check_x(X)
+        value, grad = 0.0, np.zeros_like(X)
+        for term in self.terms:
+            v, g = term.value_and_gradient(X)
+            value += v
+            grad += g
+        return value, grad
+
+    def term_values(self, X) -> dict:
+        """``{name: value}`` of every term at ``X``, in order.
+
+        Unnamed terms appear as ``"term <i>"``; a repeated name gets ``" #<i>"`` appended.
+        """
+        X = self._check_x(X)
+        out = {}
+        for i, term in enumerate(self.terms):
+            key = term.name or f"term {i}"
+            out[key if key not in out else f"{key} #{i}"] = term.value_and_gradient(X)[0]
+        return out
+
+    def __add__(self, other: "QuadraticEnergy") -> "QuadraticEnergy":
+        if not isinstance(other, QuadraticEnergy):
+            return NotImplemented
+        if other.B.shape != self.B.shape:
+            raise WorkbenchError(f"QuadraticEnergy: cannot add energies of X shapes {self.B.shape} "
+                                 f"and {other.B.shape}")
+        name = " + ".join(n for n in (self.name, other.name) if n)
+        return QuadraticEnergy(self.A + other.A, self.B + other.B, self.c + other.c, name=name,
+                               terms=self.terms + other.terms)
+
+    def scaled(self, weight: float) -> "QuadraticEnergy":
+        """``weight * E`` (``weight >= 0``)."""
+        weight = float(weight)
+        if not np.isfinite(weight) or weight < 0:
+            raise WorkbenchError(f"QuadraticEnergy.scaled: expected a weight >= 0, got {weight}")
+        return QuadraticEnergy(self.A * weight, self.B * weight, self.c * weight, name=self.name,
+                               terms=tuple(t.scaled(weight) for t in self.terms))
+
+    def __rmul__(self, weight: float) -> "QuadraticEnergy":
+        return self.scaled(weight)
+
+
+# --------------------------------------------------------------- factorisation
+class Factor:
+    """A sparse Cholesky-type factorisation ``A = R^T R`` with ``R = sqrt(D) L^T P``.
+
+    ``P`` is the fill-reducing permutation (``(P x)[i] = x[perm[i]]``), ``L``
+    unit lower triangular and ``D`` positive diagonal. Use :func:`factorize`
+    to make one.
+
+    Attributes
+    ----------
+    method : str
+        ``"cholmod"`` or ``"splu"``.
+    n : int
+        Size of ``A``.
+    seconds : float
+        Time the factorisation took.
+    """
+
+    method = ""
+
+    def __init__(self, A: sp.csr_matrix, perm: np.ndarray, D: np.ndarray, seconds: float):
+        self.n = A.shape[0]
+        self.seconds = float(seconds)
+        self._A = A
+        self._perm = np.asarray(perm, dtype=np.int64)
+        self._inverse_perm = np.argsort(self._perm)
+        self._sqrt_d = np.sqrt(D)[:, None]
+
+    def __repr__(self) -> str:
+        return f"Factor(method={self.method!r}, n={self.n}, seconds={self.seconds:.3f})"
+
+    def _check(self, X, what: str) -> tuple[np.ndarray, bool]:
+        X = np.asarray(X, dtype=np.float64)
+        vector = X.ndim == 1
+        X2 = X[:, None] if vector else X
+        if X2.ndim != 2 or X2.shape[0] != self.n:
+            raise WorkbenchError(f"Factor.{what}: expected {self.n} rows, got shape {X.shape}")
+        return np.ascontiguousarray(X2), vector
+
+    def apply_R(self, X) -> np.ndarray:
+        """``(n, d)``: ``R X`` (the change of variables ``Y = R X``)."""
+        X, vector = self._check(X, "apply_R")
+        Y = self.solve_Rt(self._A @ X)              # R X = R^-T (R^T R) X, without forming L
+        return Y[:, 0] if vector else Y
+
+    def solve_R(self, Y) -> np.ndarray:
+        """``(n, d)``: ``R^-1 Y`` (back from the preconditioned variables)."""
+        Y, vector = self._check(Y, "solve_R")
+        X = self._solve_Lt(Y / self._sqrt_d)[self._inverse_perm]
+        return X[:, 0] if vector else X
+
+    def solve_Rt(self, G) -> np.ndarray:
+        """``(n, d)``: ``R^-T G`` (a gradient in ``X`` to one in ``Y``)."""
+        G, vector = self._check(G, "solve_Rt")
+        Z = self._solve_L(G[self._perm]) / self._sqrt_d
+        return Z[:, 0] if vector else Z
+
+    def solve(self, B) -> np.ndarray:
+        """``(n, d)``: ``A^-1 B``."""
+        return self.solve_R(self.solve_Rt(B))
+
+    def _solve_L(self, B: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _solve_Lt(self, B: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+class _CholmodFactor(Factor):
+    method = "cholmod"
+
+    def __init__(self, A: sp.csr_matrix):
+        from sksparse.cholmod import CholmodError, cholesky
+        start = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")              # CholmodTypeConversionWarning on csr input
+                factor = cholesky(sp.csc_matrix(A), ordering_method="amd", mode="simplicial")
+        except CholmodError as exc:
+            raise WorkbenchError(f"factorize: the matrix is not positive definite ({exc}); "
+                                 "add a term that pins the null space (e.g. a mass or landmark term)") from None
+        D = factor.D()                               # simplicial mode: the factor is L D L^T
+        seconds = time.perf_counter() - start
+        _check_pivots(D)
+        self._cholmod = factor
+        super().__init__(A, factor.P(), D, seconds)
+
+    def solve(self, B) -> np.ndarray:
+        """``(n, d)``: ``A^-1 B`` (CHOLMOD's own solve)."""
+        B, vector = self._check(B, "solve")
+        X = self._cholmod.solve_A(B)
+        return X[:, 0] if vector else X
+
+    def _solve_L(self, B):
+        return self._cholmod.solve_L(B, use_LDLt_decomposition=True)
+
+    def _solve_Lt(self, B):
+        return self._cholmod.solve_Lt(B, use_LDLt_decomposition=True)
+
+
+class _SpluFactor(Factor):
+    method = "splu"
+
+    def __init__(self, A: sp.csr_matrix):
+        start = time.perf_counter()
+        try:
+            lu = spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options=dict(SymmetricMode=True))
+        except RuntimeError as exc:
+            raise WorkbenchError(f"factorize: the matrix is singular ({exc}); add a term that pins "
+                                 "the null space (e.g. a mass or landmark term)") from None
+        if not np.array_equal(lu.perm_r, lu.perm_c):
+            raise WorkbenchError("factorize: SuperLU pivoted off the diagonal, so the matrix is not "
+                                 "symmetric positive definite")
+        D = lu.U.diagonal()
+        _check_pivots(D)
+        self._lu = lu
+        self._L = sp.csr_matrix(lu.L)
+        self._U = sp.csr_matrix(lu.U)
+        seconds = time.perf_counter() - start
+        # SuperLU: A[q][:, q] = L U with q = argsort(perm_c), and U = D L^T for an SPD matrix.
+        super().__init__(A, np.argsort(lu.perm_c), D, seconds)
+
+    def solve(self, B) -> np.ndarray:
+        """``(n, d)``: ``A^-1 B`` (SuperLU's own solve)."""
+        B, vector = self._check(B, "solve")
+        X = self._lu.solve(B)
+        return X[:, 0] if vector else X
+
+    def _solve_L(self, B):
+        return spla.spsolve_triangular(self._L, B, lower=True, unit_diagonal=True)
+
+    def _solve_Lt(self, B):
+        # L^T = D^-1 U, so L^-T B = U^-1 (D B)
+        return spla.spsolve_triangular(self._U, B * self._sqrt_d ** 2, lower=False)
+
+
+def _check_pivots(D: np.ndarray) -> None:
+    """Pivots must be positive and, relative to the largest, above 1e-13: the pivots of an SPD
+    matrix lie between its extreme eigenvalues, so a smaller one means a condition number
+    beyond what double precision can solve (in practice: a null space rounded to tiny pivots)."""
+    bad = np.flatnonzero(~(D > 0))
+    if not len(bad) and D.min() <= _SINGULAR_PIVOT * D.max():
+        k = int(np.argmin(D))
+        raise WorkbenchError(f"factorize: the matrix is numerically singular (pivot {D[k]:.3g} at position {k} "
+                             f"of the ordering, the largest is {D.max():.3g}); add a term that pins the null "
+                             "space (e.g. a mass or landmark term)")
+    if len(bad):
+        raise WorkbenchError(f"factorize: the matrix is not positive definite ({len(bad)} pivots <= 0, "
+                             f"the first at position {int(bad[0])} of the ordering); add a term that "
+                             "pins the null space (e.g. a mass or landmark term)")
+
+
+def _have_cholmod() -> bool:
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def factorize(A, *, method: str = "auto") -> Factor:
+    """Factorise a sparse symmetric positive definite matrix as ``A = R^T R``.
+
+    Parameters
+    ----------
+    A : (n, n) sparse float64
+        Symmetric positive definite.
+    method : {"auto", "cholmod", "splu"}, keyword-only
+        ``"cholmod"``: CHOLMOD through scikit-sparse (simplicial ``LDL^T``, AMD
+        ordering), the fastest measured; ``"splu"``: SuperLU in symmetric mode
+        without pivoting (``U = D L^T``), ``MMD_AT_PLUS_A`` ordering;
+        ``"auto"``: CHOLMOD when scikit-sparse is installed, else splu.
+
+    Returns
+    -------
+    Factor
+        With ``solve``, ``apply_R``, ``solve_R``, ``solve_Rt``.
+
+    Raises
+    ------
+    WorkbenchError
+        Not square, not symmetric, non-finite, not positive definite, or the
+        method is unknown or not installed.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse as sp
+    >>> A = sp.csr_matrix([[4.0, 1.0], [1.0, 3.0]])
+    >>> f = factorize(A, method="splu")
+    >>> R = f.apply_R(np.eye(2))
+    >>> bool(np.allclose(R.T @ R, A.toarray())), bool(np.allclose(A @ f.solve([1.0, 2.0]), [1, 2]))
+    (True, True)
+    """
+    if method not in FACTORIZATION_METHODS:
+        raise WorkbenchError(f"factorize: unknown method {method!r}, expected one of {FACTORIZATION_METHODS}")
+    A = _sparse_square(A, "factorize")
+    _check_symmetric(A, "factorize")
+    if method == "auto":
+        method = "cholmod" if _have_cholmod() else "splu"
+    if method == "cholmod":
+        if not _have_cholmod():
+            raise WorkbenchError("factorize: method 'cholmod' needs scikit-sparse "
+                                 "(pip install scikit-sparse==0.4.16, with Debian's libsuitesparse-dev)")
+        return _CholmodFactor(A)
+    return _SpluFactor(A)
+
+
+# ---------------------------------------------------------------------- solves
+_RESULT_NAMES = {
+    nlopt.SUCCESS: "SUCCESS", nlopt.STOPVAL_REACHED: "STOPVAL_REACHED", nlopt.FTOL_REACHED: "FTOL_REACHED",
+    nlopt.XTOL_REACHED: "XTOL_REACHED", nlopt.MAXEVAL_REACHED: "MAXEVAL_REACHED",
+    nlopt.MAXTIME_REACHED: "MAXTIME_REACHED", nlopt.FAILURE: "FAILURE", nlopt.INVALID_ARGS: "INVALID_ARGS",
+    nlopt.OUT_OF_MEMORY: "OUT_OF_MEMORY", nlopt.ROUNDOFF_LIMITED: "ROUNDOFF_LIMITED",
+    nlopt.FORCED_STOP: "FORCED_STOP",
+}
+_CONVERGED = (nlopt.SUCCESS, nlopt.STOPVAL_REACHED, nlopt.FTOL_REACHED, nlopt.XTOL_REACHED)
+
+
+@dataclass(frozen=True, eq=False)
+class SolveInfo:
+    """How a solve went.
+
+    Attributes
+    ----------
+    stage : str
+        The caller's label (in error messages too).
+    method : str
+        ``"direct:<factor>"``, ``"lbfgs"`` or ``"lbfgs+<factor>"``.
+    energy : float
+        Energy of the returned ``X``.
+    iterations : int
+        Evaluations that lowered the best energy so far (L-BFGS accepted steps;
+        nlopt does not expose its own counter); 1 for a direct solve.
+    evaluations : int
+        Energy-and-gradient evaluations.
+    seconds : float
+        Wall time, factorisation included.
+    energies : (evaluations,) float64
+        The energy at every evaluation, in order.
+    result : int
+        nlopt's result code (``nlopt.SUCCESS`` for a direct solve).
+    result_name : str
+        Its name, e.g. ``"FTOL_REACHED"``, ``"MAXEVAL_REACHED"``.
+    converged : bool
+        A tolerance was met, or the line search stopped (``FAILURE``,
+        ``ROUNDOFF_LIMITED``) with the gradient below ``gtol_rel``.
+    gradient_norm : float
+        ``||grad||`` at ``X`` in the optimiser's variables, relative to the
+        starting point's.
+    factor_seconds : float
+        Part of ``seconds`` spent factorising (0 when a factor was passed in).
+    """
+
+    stage: str
+    method: str
+    energy: float
+    iterations: int
+    evaluations: int
+    seconds: float
+    energies: np.ndarray
+    result: int
+    result_name: str
+    converged: bool
+    gradient_norm: float = 0.0
+    factor_seconds: float = 0.0
+
+
+def solve_direct(energy: QuadraticEnergy, *, factor: Factor | None = None, method: str = "auto",
+                 refine: int = 0, stage: str = "direct solve") -> tuple[np.ndarray, SolveInfo]:
+    """The exact minimiser of a quadratic energy: ``A X = B`` by a sparse factorisation.
+
+    Parameters
+    ----------
+    energy : QuadraticEnergy
+        With ``A`` positive definite.
+    factor : Factor, optional
+        A factorisation of ``energy.A`` to reuse; made here otherwise.
+    method : str, keyword-only
+        :func:`factorize`'s method when no factor is given.
+    refine : int, keyword-only
+        Steps of iterative refinement ``X += A^-1 (B - A X)`` (one extra solve
+        each). Measured on the body's fairing problem (condition number ~1e9)
+        it changes the energy by less than 1e-14 relative, so none by default.
+    stage : str, keyword-only
+        Names the solve in errors and in the info.
+
+    Returns
+    -------
+    X : (n, d) float64
+    info : SolveInfo
+
+    Raises
+    ------
+    WorkbenchError
+        ``A`` singular or not positive definite, a factor of the wrong size, or
+        a non-finite solution.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse as sp
+    >>> E = QuadraticEnergy(sp.identity(2) * 2.0, np.ones((2, 3)))
+    >>> X, info = solve_direct(E)
+    >>> X[0].round(12).tolist(), round(info.energy, 12)
+    ([0.5, 0.5, 0.5], -3.0)
+    """
+    if not isinstance(energy, QuadraticEnergy):
+        raise WorkbenchError(f"{stage}: expected a QuadraticEnergy, got {type(energy).__name__}")
+    start = time.perf_counter()
+    try:
+        if factor is None:
+            factor = factorize(energy.A, method=method)
+            factor_seconds = factor.seconds
+        else:
+            factor_seconds = 0.0
+            if factor.n != energy.n:
+                raise WorkbenchError(f"factor of size {factor.n} for an energy of size {energy.n}")
+    except WorkbenchError as exc:
+        raise WorkbenchError(f"{stage}: {exc.message}") from None
+    X = factor.solve(energy.B)
+    for _ in range(refine):                      # iterative refinement: the operators are ill-conditioned
+        X = X + factor.solve(energy.B - energy.A @ X)
+    if not np.all(np.isfinite(X)):
+        raise WorkbenchError(f"{stage}: the direct solve gave non-finite values")
+    value = energy.value(X)
+    seconds = time.perf_counter() - start
+    info = SolveInfo(stage=stage, method=f"direct:{factor.method}", energy=value, iterations=1,
+                     evaluations=1, seconds=seconds, energies=np.array([value]), result=nlopt.SUCCESS,
+                     result_name="SUCCESS", converged=True, factor_seconds=factor_seconds)
+    return X, info
+
+
+def change_of_variables(value_and_gradient: Callable, factor: Factor) -> Callable:
+    """The energy as a function of ``Y = R X``: ``Y -> (E(R^-1 Y), R^-T grad E(R^-1 Y))``.
+
+    Parameters
+    ----------
+    value_and_gradient : callable
+        ``X (n, d) -> (float, (n, d))``.
+    factor : Factor
+        ``A0 = R^T R``; for ``E`` with Hessian ``2 A`` the new Hessian is
+        ``2 R^-T A R^-1`` (``2 I`` when ``A = A0``).
+
+    Returns
+    -------
+    callable
+        ``Y (n, d) -> (float, (n, d))``.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse as sp
+    >>> A = sp.csr_matrix([[4.0, 1.0], [1.0, 3.0]])
+    >>> E = QuadraticEnergy(A, np.ones((2, 1)))
+    >>> f = factorize(A, method="splu")
+    >>> g = change_of_variables(E.value_and_gradient, f)
+    >>> Y = f.apply_R(np.ones((2, 1)))
+    >>> bool(np.isclose(g(Y)[0], E.value(np.ones((2, 1)))))
+    True
+    """
+    def in_y(Y):
+        value, G = value_and_gradient(factor.solve_R(Y))
+        return value, factor.solve_Rt(G)
+    return in_y
+
+
+class _Tracker:
+    """Wraps the objective for nlopt: records energies and the best point, refuses NaN."""
+
+    def __init__(self, value_and_gradient, shape, stage, callback, back):
+        self.value_and_gradient = value_and_gradient
+        self.shape = shape
+        self.stage = stage
+        self.callback = callback
+        self.back = back                     # optimiser variables -> X
+        self.energies: list[float] = []
+        self.best = np.inf
+        self.best_z = None
+        self.best_grad_norm = np.inf
+        self.first_grad_norm = None
+        self.improvements = 0
+        self.user_error: BaseException | None = None
+        self.stop_requested = False
+        self.opt = None
+
+    def __call__(self, z, grad):
+        try:
+            return self._evaluate(z, grad)
+        except BaseException as exc:          # nlopt may re-raise it or turn it into a code: keep it
+            if self.user_error is None:
+                self.user_error = exc
+            self.opt.force_stop()
+            raise
+
+    def _evaluate(self, z, grad):
+        Z = z.reshape(self.shape)
+        value, G = self.value_and_gradient(Z)
+        value = float(value)
+        G = np.asarray(G, dtype=np.float64)
+        k = len(self.energies)
+        if G.shape != self.shape:
+            raise WorkbenchError(f"{self.stage}: the gradient has shape {G.shape}, expected {self.shape} "
+                                 f"(evaluation {k})")
+        if not np.isfinite(value) or not np.all(np.isfinite(G)):
+            what = "energy" if not np.isfinite(value) else "gradient"
+            raise WorkbenchError(f"{self.stage}: non-finite {what} at evaluation {k} "
+                                 f"(iteration {self.improvements})")
+        self.energies.append(value)
+        gnorm = float(np.sqrt(np.einsum("ij,ij->", G, G)))     # not BLAS: its idle threads slow nlopt
+        if self.first_grad_norm is None:
+            self.first_grad_norm = gnorm
+        if value < self.best:
+            self.best, self.best_z, self.best_grad_norm = value, z.copy(), gnorm
+            self.improvements += 1
+        if grad.size:
+            grad[:] = G.ravel()
+        if self.callback is not None and self.callback(k, value, self.back(Z)):
+            self.stop_requested = True
+            self.opt.force_stop()
+        return value
+
+    def relative_gradient(self) -> float:
+        return self.best_grad_norm / max(self.first_grad_norm or 0.0, np.finfo(float).tiny)
+
+
+def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor | None = None,
+                   ftol_rel: float = 1e-12, xtol_rel: float = 0.0, maxeval: int = 10_000,
+                   memory: int | None = None, gtol_rel: float = 1e-6, stage: str = "L-BFGS",
+                   callback: Callable | None = None) -> tuple[np.ndarray, SolveInfo]:
+    """Minimise a smooth energy with nlopt's L-BFGS (``LD_LBFGS``), optionally preconditioned.
+
+    Parameters
+    ----------
+    value_and_gradient : callable
+        ``X (n, d) -> (float, (n, d))``: the energy and its analytic gradient.
+    X0 : (n, d) array_like of float
+        Starting point (not modified).
+    preconditioner : Factor, keyword-only, optional
+        ``A0 = R^T R`` of a fixed operator close to the energy's Hessian / 2;
+        L-BFGS then optimises over ``Y = R X`` (:func:`change_of_variables`).
+    ftol_rel, xtol_rel : float, keyword-only
+        nlopt's relative tolerances on the energy and on the variables (``0``
+        disables one). ``ftol_rel`` compares energy changes with the energy
+        itself, so keep the energy's constant term (``QuadraticEnergy.c``).
+    maxeval : int, keyword-only
+        Cap on evaluations; reaching it is not an error (``converged=False``):
+        the thesis' early-stopped fairing uses it on purpose.
+    memory : int, keyword-only, optional
+        L-BFGS vector storage (nlopt's heuristic by default).
+    gtol_rel : float, keyword-only
+        When nlopt's line search gives up (``ROUNDOFF_LIMITED``, or the generic
+        ``FAILURE`` its L-BFGS reports for it), the result is accepted if the
+        gradient has dropped to ``gtol_rel`` times its starting norm (in the
+        optimiser's variables), else it is an error.
+    stage : str, keyword-only
+        Names the solve in the info and in errors.
+    callback : callable, keyword-only, optional
+        ``callback(evaluation, energy, X)`` after every evaluation; a true
+        return value stops the solve (``FORCED_STOP``, not an error).
+
+    Returns
+    -------
+    X : (n, d) float64
+        The best point evaluated (a new array).
+    info : SolveInfo
+
+    Raises
+    ------
+    WorkbenchError
+        A NaN or infinite energy or gradient, an nlopt failure code, or a
+        roundoff stop far from a minimum, naming `stage` and the iteration.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse as sp
+    >>> E = QuadraticEnergy(sp.diags([1.0, 100.0]), np.ones((2, 3)), 0.0)
+    >>> X, info = minimize_lbfgs(E.value_and_gradient, np.zeros((2, 3)))
+    >>> bool(np.allclose(X[:, 0], [1.0, 0.01])), info.converged
+    (True, True)
+    """
+    X0 = np.array(X0, dtype=np.float64)
+    if X0.ndim != 2 or X0.size == 0:
+        raise WorkbenchError(f"{stage}: X0: expected shape (n, d), got {X0.shape}")
+    if not np.all(np.isfinite(X0)):
+        raise WorkbenchError(f"{stage}: X0 has non-finite values")
+    if preconditioner is not None and preconditioner.n != X0.shape[0]:
+        raise WorkbenchError(f"{stage}: preconditioner of size {preconditioner.n} for X0 of {X0.shape[0]} rows")
+    start = time.perf_counter()
+    if preconditioner is None:
+        objective, back, z0 = value_and_gradient, (lambda Z: Z), X0
+        method = "lbfgs"
+    else:
+        objective = change_of_variables(value_and_gradient, preconditioner)
+        back, z0 = preconditioner.solve_R, preconditioner.apply_R(X0)
+        method = f"lbfgs+{preconditioner.method}"
+    tracker = _Tracker(objective, X0.shape, stage, callback, back)
+    opt = nlopt.opt(nlopt.LD_LBFGS, X0.size)
+    tracker.opt = opt
+    opt.set_min_objective(tracker)
+    opt.set_ftol_rel(float(ftol_rel))
+    opt.set_xtol_rel(float(xtol_rel))
+    opt.set_maxeval(int(maxeval))
+    if memory is not None:
+        opt.set_vector_storage(int(memory))
+    result = _run(opt, tracker, z0.ravel(), stage, gtol_rel)
+    if tracker.best_z is None:
+        raise WorkbenchError(f"{stage}: nlopt stopped before evaluating the energy (result {result})")
+    X = np.array(back(tracker.best_z.reshape(X0.shape)))
+    if not np.all(np.isfinite(X)):
+        raise WorkbenchError(f"{stage}: non-finite solution at iteration {tracker.improvements}")
+    converged = result in _CONVERGED or result in (nlopt.FAILURE, nlopt.ROUNDOFF_LIMITED)
+    info = SolveInfo(stage=stage, method=method, energy=tracker.best, iterations=tracker.improvements,
+                     evaluations=len(tracker.energies), seconds=time.perf_counter() - start,
+                     energies=np.array(tracker.energies), result=int(result),
+                     result_name=_RESULT_NAMES.get(result, str(result)), converged=bool(converged),
+                     gradient_norm=tracker.relative_gradient())
+    return X, info
+
+
+def _run(opt, tracker: _Tracker, z0: np.ndarray, stage: str, gtol_rel: float) -> int:
+    """``opt.optimize``, its outcome as an nlopt result code, or WorkbenchError.
+
+    nlopt's L-BFGS reports a line search that cannot make progress as
+    ``FAILURE`` or ``ROUNDOFF_LIMITED``; near a minimum that is roundoff, so
+    both are accepted when the gradient has dropped to ``gtol_rel`` of its
+    starting norm, and are errors otherwise. Every other negative code is an
+    error; an exception raised by the energy itself passes through unchanged.
+    """
+    failure = None
+    try:
+        opt.optimize(z0)
+    except BaseException as exc:                  # nlopt raises its codes as exceptions
+        failure = exc
+    if tracker.user_error is not None:
+        raise tracker.user_error
+    code = opt.last_optimize_result()
+    where = f"at iteration {tracker.improvements} ({len(tracker.energies)} evaluations)"
+    if code == nlopt.FORCED_STOP and tracker.stop_requested:
+        return code
+    if code in (nlopt.FAILURE, nlopt.ROUNDOFF_LIMITED) and tracker.best_z is not None:
+        g = tracker.relative_gradient()
+        if g <= gtol_rel:
+            return code
+        raise WorkbenchError(f"{stage}: L-BFGS stopped ({_RESULT_NAMES[code]}) {where} with the gradient "
+                             f"still at {g:.2e} of its starting norm (expected <= {gtol_rel:g})")
+    if code < 0 or failure is not None:
+        detail = f"{type(failure).__name__}: {failure}" if failure is not None else ""
+        raise WorkbenchError(f"{stage}: nlopt failed ({_RESULT_NAMES.get(code, code)}"
+                             f"{'; ' + detail if detail else ''}) {where}")
+    return code
+
+
+# ---------------------------------------------------------------- benchmarks
+def fairing_like_problem(V, F, *, n_landmarks: int = 60, l1: float = 0.1, l2: float = 100.0,
+                         proximity: float = 1.0, offset: float = 0.05, seed: int = 0,
+                         preset: str = "elastiface") -> tuple[QuadraticEnergy, sp.csr_matrix]:
+    """A test problem shaped like one outer iteration of the non-collapsing E_fair.
+
+    On the mesh normalised to unit area (``operators.normalization``),
+
+        E(X) = l1/sum(A) * tr(X^T L M^-1 L X) + l2/K * sum_k ||x_{i_k} - t_k||^2
+               + proximity * sum_i A_i ||x_i - v_i||^2,
+
+    with ``K`` landmark vertices ``i_k`` drawn at random and targets ``t_k`` =
+    their positions moved by ``offset`` in random directions.
+
+    Returns
+    -------
+    energy : QuadraticEnergy
+        Of ``X (n, 3)``, in normalised coordinates; three least-squares terms
+        (``"bilaplacian"``, ``"landmarks"``, ``"proximity"``).
+    operator : (n, n) csr float64
+        The mesh's fixed operator ``l1/sum(A) L M^-1 L + proximity M`` (the
+        energy's ``A`` without the landmark term): what a preconditioner
+        factorises once per mesh.
+    """
+    from .geometry.operators import laplace_beltrami, normalization, vertex_areas
+
+    norm = normalization(V, F)
+    Vn = norm.apply(V)
+    areas = vertex_areas(Vn, F, preset=preset)
+    n = len(Vn)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(n, size=min(n_landmarks, n), replace=False)
+    direction = rng.normal(size=(len(idx), 3))
+    targets = Vn[idx] + offset * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    S = sp.csr_matrix((np.ones(len(idx)), (np.arange(len(idx)), idx)), shape=(len(idx), n))
+    smooth = QuadraticEnergy.least_squares(laplace_beltrami(Vn, F, preset=preset), np.zeros((n, 3)),
+                                           weights=areas * (l1 / areas.sum()), name="bilaplacian")
+    landmarks = QuadraticEnergy.least_squares(S, targets, weights=np.full(len(idx), l2 / len(idx)),
+                                              name="landmarks")
+    stay = QuadraticEnergy.least_squares(sp.identity(n, format="csr"), Vn, weights=proximity * areas,
+                                         name="proximity")
+    energy = smooth + landmarks + stay
+    return energy, (smooth.A + stay.A).tocsr()
+
+
+def _body_of_size(n_vertices: int):
+    """The MakeHuman body, decimated (``igl.decimate``) or subdivided once (``igl.upsample``,
+    4 triangles per triangle, vertices kept), to about `n_vertices` vertices."""
+    import igl
+
+    from .assets.makehuman import load_body_mesh
+    from .model import Mesh
+
+    body = load_body_mesh()
+    V, F = np.array(body.V), np.array(body.F)
+    if abs(n_vertices - len(V)) <= 0.02 * len(V):
+        return body
+    if n_vertices > len(V):
+        V, F = igl.upsample(V, F)
+        if abs(n_vertices - len(V)) <= 0.02 * len(V):
+            return Mesh(V, F, name=f"body-subdivided-{len(V)}")
+    V2, F2, _, _ = igl.decimate(V, F, 2 * int(n_vertices))
+    return Mesh(V2, F2, name=f"body-{len(V2)}")
+
+
+def benchmark_factorizations(sizes=(13380, 53514), *, repeats: int = 3):
+    """Seconds to factorise and solve the body's ``L M^-1 L + M`` with each available method.
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Approximate vertex counts (the body, decimated or subdivided once).
+    repeats : int, keyword-only
+        Best of this many runs.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``vertices, method, ordering, factor_s, solve_s`` (3 right-hand
+        sides), ``nnz_factor`` (non-zeros of ``L``; 0 where not exposed),
+        ``triangular`` (whether it gives the triangular factor a preconditioner
+        needs). ``cholespy`` is measured when installed (it is not a dependency).
+    """
+    import pandas as pd
+
+    from .geometry.operators import bilaplacian, mass_matrix
+
+    rows = []
+    for size in sizes:
+        mesh = _body_of_size(size)
+        A = (bilaplacian(mesh.V, mesh.F) + mass_matrix(mesh.V, mesh.F)).tocsc()
+        B = np.random.default_rng(0).normal(size=(A.shape[0], 3))
+        for method, ordering, factor, solve, nnz in _factorization_candidates(A):
+            fs, ss = [], []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                made = factor()
+                t1 = time.perf_counter()
+                solve(made, B)
+                ss.append(time.perf_counter() - t1)
+                fs.append(t1 - t0)
+            rows.append(dict(vertices=A.shape[0], method=method, ordering=ordering, factor_s=min(fs),
+                             solve_s=min(ss), nnz_factor=nnz(made), triangular=method != "cholespy"))
+    return pd.DataFrame(rows)
+
+
+def _factorization_candidates(A: sp.csc_matrix):
+    """``(method, ordering, factor(), solve(factor, B), nnz(factor))`` for each installed candidate."""
+    def splu(order):
+        return lambda: spla.splu(A, permc_spec=order, diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+
+    if _have_cholmod():
+        from sksparse.cholmod import cholesky
+
+        def cholmod(mode):
+            def run():
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    return cholesky(A, ordering_method="amd", mode=mode)
+            return run
+        for mode in ("simplicial", "supernodal"):
+            yield ("cholmod", f"amd {mode}", cholmod(mode), lambda f, B: f.solve_A(B),
+                   lambda f: f.L().nnz)
+    for order in ("MMD_AT_PLUS_A", "COLAMD"):
+        yield "splu", order, splu(order), lambda lu, B: lu.solve(B), lambda lu: lu.L.nnz
+    try:
+        import cholespy
+    except ImportError:
+        return
+    coo = A.tocoo()
+
+    def chol():
+        return cholespy.CholeskySolverD(A.shape[0], coo.row.astype(np.int32), coo.col.astype(np.int32),
+                                        coo.data, cholespy.MatrixType.COO)
+
+    def solve(s, B):
+        out = np.zeros_like(B)
+        s.solve(np.ascontiguousarray(B), out)
+        return out
+    yield "cholespy", "(its own)", chol, solve, lambda s: 0
+
+
+def benchmark_solvers(sizes=(5000, 13380, 53514), *, plain_maxeval: int = 1000, maxeval: int = 2000,
+                      method: str = "auto", n_landmarks: int = 60, seed: int = 0):
+    """Direct solve vs preconditioned vs plain L-BFGS on :func:`fairing_like_problem` of the body.
+
+    The preconditioner factorises the mesh's fixed operator (without the
+    landmark term), as a fairing stage does once per mesh.
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Approximate vertex counts (the MakeHuman body, decimated or subdivided).
+    plain_maxeval : int, keyword-only
+        Evaluation cap of plain L-BFGS.
+    maxeval : int, keyword-only
+        Evaluation cap of preconditioned L-BFGS.
+    method : str, keyword-only
+        :func:`factorize`'s method.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per size: ``vertices``, ``factorization``, ``direct_s``,
+        ``direct_energy``, then for ``pre`` (preconditioned) and ``plain``:
+        ``*_iterations``, ``*_evaluations``, ``*_s`` (factorisation
+        included for ``pre``), ``*_energy``, ``*_rel_gap`` = ``(E - E_direct) /
+        E_direct``, ``*_result``.
+    """
+    import pandas as pd
+
+    rows = []
+    for size in sizes:
+        mesh = _body_of_size(size)
+        energy, operator = fairing_like_problem(mesh.V, mesh.F, n_landmarks=n_landmarks, seed=seed)
+        X0 = _normalized(mesh)
+        X_direct, direct = solve_direct(energy, method=method, stage="benchmark direct")
+        start = time.perf_counter()
+        factor = factorize(operator, method=method)
+        _, pre = minimize_lbfgs(energy.value_and_gradient, X0, preconditioner=factor, maxeval=maxeval,
+                                stage="benchmark preconditioned")
+        pre = dataclasses.replace(pre, seconds=time.perf_counter() - start, factor_seconds=factor.seconds)
+        _, plain = minimize_lbfgs(energy.value_and_gradient, X0, maxeval=plain_maxeval,
+                                  stage="benchmark plain")
+        row = dict(vertices=energy.n, factorization=factor.method, direct_s=direct.seconds,
+                   direct_energy=direct.energy, factor_s=factor.seconds)
+        for key, info in (("pre", pre), ("plain", plain)):
+            row.update({f"{key}_iterations": info.iterations, f"{key}_evaluations": info.evaluations,
+                        f"{key}_s": info.seconds, f"{key}_energy": info.energy,
+                        f"{key}_rel_gap": (info.energy - direct.energy) / abs(direct.energy),
+                        f"{key}_result": info.result_name})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _normalized(mesh) -> np.ndarray:
+    from .geometry.operators import normalization
+    return normalization(mesh.V, mesh.F).apply(mesh.V)
