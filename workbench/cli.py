@@ -4,6 +4,8 @@
 ``workbench assets fetch``         download and unpack the MakeHuman assets into the cache
 ``workbench assets export makehuman --rig NAME --motion NAME [--shape k=v,...] --out DIR``
                                    write DIR/character.{dae,bvh,obj} for other tools
+``workbench experiments correspondence [--out reports] [--methods ...] [--landmarks truth auto]``
+                                   the correspondence benchmark: tables and plots in reports/
 """
 
 from __future__ import annotations
@@ -101,6 +103,18 @@ def _cmd_export(args) -> int:
     return 0
 
 
+def _cmd_experiments(args) -> int:
+    from .experiments import correspondence as bench
+
+    df = bench.run_benchmark(out=args.out, methods=tuple(args.methods), landmark_modes=tuple(args.landmarks),
+                             shapes=tuple(args.shapes) if args.shapes else None, remeshes=tuple(args.remesh),
+                             n_landmarks=args.n_landmarks, seed=args.seed)
+    cols = ["pair", "landmarks", "method", "seconds", "mean_%", "p95_%", "max_%"]
+    print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    print(f"wrote {args.out}/correspondence.csv, correspondence.md, correspondence_cumulative.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .assets.motions import MOTIONS
 
@@ -129,6 +143,19 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--max-influences", type=int, default=None, help="prune weights to k joints per vertex")
     export.add_argument("--out", required=True, help="output folder")
     export.set_defaults(func=_cmd_export)
+
+    exp = sub.add_parser("experiments", help="benchmarks that write tables and plots into reports/")
+    esub = exp.add_subparsers(dest="experiment", required=True)
+    from .experiments.correspondence import METHODS
+    corr = esub.add_parser("correspondence", help="our correspondence and its peers against ground truth")
+    corr.add_argument("--out", default="reports")
+    corr.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    corr.add_argument("--landmarks", nargs="+", default=["truth", "auto"], choices=["truth", "auto"])
+    corr.add_argument("--shapes", nargs="+", default=None, help="target shapes (default: the benchmark's three)")
+    corr.add_argument("--remesh", nargs="+", default=["decimate", "topology"], choices=["decimate", "topology", "none"])
+    corr.add_argument("--n-landmarks", type=int, default=60)
+    corr.add_argument("--seed", type=int, default=0)
+    corr.set_defaults(func=_cmd_experiments)
     return parser
 
 

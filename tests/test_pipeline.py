@@ -1,0 +1,90 @@
+"""The correspondence pipeline: stages, caching, L-BFGS against the direct reference, bad input."""
+
+import numpy as np
+import pytest
+
+from workbench import WorkbenchError
+from workbench.metrics import correspondence_errors
+from workbench.pipeline import Pipeline, correspond
+from workbench.stages.alignment import Alignment
+from workbench.stages.fairing import Fairing, FairingParams
+from workbench.stages.fitting import Fitting, FittingParams
+
+pytestmark = pytest.mark.assets
+
+
+@pytest.fixture(scope="module")
+def pair():
+    from workbench.experiments.correspondence import truth_landmarks
+    from workbench.experiments.datasets import correspondence_pair
+    p = correspondence_pair("child", remesh="decimate", fraction=0.25, seed=1)
+    lm, _ = truth_landmarks(p, 60)
+    return p, lm
+
+
+def test_pipeline_improves_on_alignment_and_lands_on_target(pair):
+    p, lm = pair
+    res = correspond(p.source, p.target, lm, cache=False)
+    aligned = correspondence_errors(res.aligned.V, p.truth, p.height)["mean"]
+    new = correspondence_errors(res.new_source.V, p.truth, p.height)
+    assert new["mean"] < 0.5 * aligned
+    assert new["mean"] < 0.6 and new["p95"] < 1.6          # measured 0.3 / 0.8 on this pair
+    assert res.new_source.n_vertices == p.source.n_vertices
+    assert np.array_equal(res.new_source.F, p.source.F)
+    assert list(res.timings["stage"]) == ["landmarks", "alignment", "fairing", "fitting", "final model"]
+    assert np.all(np.isfinite(res.new_source.V))
+
+
+def test_lbfgs_matches_direct_reference(pair):
+    p, lm = pair
+    al = Alignment(cache=False).run(p.source, p.target, lm)
+    f_l = Fairing(cache=False, solver="lbfgs").run(al.aligned, p.target, lm)
+    f_d = Fairing(cache=False, solver="direct").run(al.aligned, p.target, lm)
+    assert np.allclose(f_l.energy, f_d.energy, rtol=1e-8)
+    size = np.ptp(p.target.V, axis=0).max()
+    assert np.abs(f_l.faired_source.V - f_d.faired_source.V).max() < 1e-6 * size
+    g_l = Fitting(cache=False, solver="lbfgs").run(f_d.faired_source, f_d.faired_target, lm, al.aligned)
+    g_d = Fitting(cache=False, solver="direct").run(f_d.faired_source, f_d.faired_target, lm, al.aligned)
+    assert np.allclose(g_l.energy, g_d.energy, rtol=1e-6)
+    assert np.abs(g_l.fitted.V - g_d.fitted.V).max() < 1e-5 * size
+
+
+def test_thesis_form_runs_and_shrinks_less_than_collapse(pair):
+    p, lm = pair
+    al = Alignment(cache=False).run(p.source, p.target, lm)
+    f = Fairing(cache=False, form="thesis", max_iterations=3).run(al.aligned, p.target, lm)
+    ext_before = np.ptp(p.target.V, axis=0).max()
+    ext_after = np.ptp(f.faired_target.V, axis=0).max()
+    assert 0.5 * ext_before < ext_after <= 1.01 * ext_before
+    assert f.iterations <= 3 and np.all(np.isfinite(f.energy))
+
+
+def test_cache_returns_stored_result_and_reruns_only_changed_stages(pair, tmp_path):
+    p, lm = pair
+    pipe = Pipeline(cache=tmp_path)
+    first = pipe.run(p.source, p.target, lm)
+    assert not first.timings["cached"].any()
+    second = Pipeline(cache=tmp_path).run(p.source, p.target, lm)
+    assert second.timings.set_index("stage").loc[["alignment", "fairing", "fitting", "final model"], "cached"].all()
+    assert np.array_equal(second.new_source.V, first.new_source.V)
+    changed = Pipeline(cache=tmp_path, mu1=2.0).run(p.source, p.target, lm).timings.set_index("stage")["cached"]
+    assert changed["alignment"] and changed["fairing"] and not changed["fitting"] and not changed["final model"]
+
+
+def test_parameter_routing_and_errors(pair):
+    p, lm = pair
+    pipe = Pipeline(cache=False, lambda1=0.2, mu1=3.0, preset="thesis", fitting={"mu2": 2.0})
+    assert pipe.fairing.params.lambda1 == 0.2 and pipe.fairing.params.preset == "thesis"
+    assert pipe.fitting.params.mu1 == 3.0 and pipe.fitting.params.mu2 == 2.0 and pipe.fitting.params.preset == "thesis"
+    with pytest.raises(WorkbenchError, match="unknown parameter"):
+        Pipeline(cache=False, lambda9=1)
+    with pytest.raises(WorkbenchError, match="form"):
+        FairingParams(form="implicit")
+    with pytest.raises(WorkbenchError, match="anneal"):
+        FittingParams(anneal=(1.0, -1.0))
+    with pytest.raises(WorkbenchError, match="landmarks must be"):
+        correspond(p.source, p.target, 42, cache=False)
+    from workbench.model import Landmarks
+    few = Landmarks(lm.source[:2], lm.target[:2])
+    with pytest.raises(WorkbenchError, match="at least 3"):
+        correspond(p.source, p.target, few, cache=False)

@@ -1,0 +1,209 @@
+"""The correspondence benchmark: our pipeline and its peers on pairs with known answers.
+
+``workbench experiments correspondence`` writes ``reports/correspondence.csv``,
+``reports/correspondence.md`` and ``reports/correspondence_cumulative.png``.
+
+For every pair of :func:`~workbench.experiments.datasets.correspondence_pairs`
+(MakeHuman's default body -> a shape variant, decimated or re-topologised,
+moved by a similarity) and for two kinds of landmarks (``truth``: source
+vertices by farthest-point sampling with their true target positions;
+``auto``: found without input), it runs:
+
+- ``workbench``: :func:`workbench.correspond`;
+- ``closest``: similarity alignment + closest point on the target;
+- ``nricp_amberg`` and ``nricp_sumner``: trimesh's non-rigid ICPs, started from
+  the same alignment with the same landmarks (scaled so the target is 1.75
+  units tall, where their default thresholds make sense).
+
+Errors are distances of every source vertex's new position to its true
+position on the target, in % of the target's height; ``heldout`` is the mean
+error at landmarks left out of the fit; ``flipped`` counts triangles whose
+orientation differs from the truth's; ``lr_swap`` is the % of lateral
+vertices that landed nearer their mirror image.
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .._files import atomic_write
+from ..metrics import correspondence_errors, cumulative_curve, flipped_triangles, left_right_swaps
+from ..model import Landmarks, Mesh, SurfacePoint
+from .datasets import CorrespondencePair, correspondence_pairs
+
+__all__ = ["truth_landmarks", "run_pair", "run_benchmark", "METHODS"]
+
+METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
+THRESHOLDS = np.linspace(0.0, 5.0, 101)
+
+
+def _fps(V: np.ndarray, k: int, seed: int) -> np.ndarray:
+    """Farthest-point sampling of `k` vertex indices (Euclidean), deterministic for a seed."""
+    rng = np.random.default_rng(seed)
+    idx = [int(rng.integers(len(V)))]
+    d = np.linalg.norm(V - V[idx[0]], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        idx.append(i)
+        d = np.minimum(d, np.linalg.norm(V - V[i], axis=1))
+    return np.array(idx)
+
+
+def _snap(mesh: Mesh, P: np.ndarray) -> list:
+    from ..geometry.closest import ClosestPointQuery
+    cp = ClosestPointQuery(mesh.V, mesh.F).query(P)
+    return [SurfacePoint(int(f), b) for f, b in zip(cp.faces, cp.barycentric)]
+
+
+def truth_landmarks(pair: CorrespondencePair, k: int, *, seed: int = 0) -> tuple[Landmarks, np.ndarray]:
+    """`k` source vertices (farthest-point sampled) and their true positions snapped onto the target."""
+    idx = _fps(pair.source.V, k, seed)
+    src = [SurfacePoint.at_vertex(pair.source, int(i)) for i in idx]
+    return Landmarks(src, _snap(pair.target, pair.truth[idx])), idx
+
+
+def _split(lm: Landmarks, every: int) -> tuple[Landmarks, Landmarks]:
+    keep = [k for k in range(len(lm)) if k % every != every - 1]
+    held = [k for k in range(len(lm)) if k % every == every - 1]
+    pick = lambda ks: Landmarks([lm.source[k] for k in ks], [lm.target[k] for k in ks])
+    return pick(keep), pick(held)
+
+
+def _peer(method: str, pair: CorrespondencePair, lm: Landmarks, aligned: Mesh) -> np.ndarray:
+    from ..geometry.closest import ClosestPointQuery
+    if method == "closest":
+        return ClosestPointQuery(pair.target.V, pair.target.F).query(aligned.V).points
+    import trimesh
+    from trimesh import registration
+    c = pair.target.V.mean(axis=0)
+    s = 1.75 / pair.height
+    src = trimesh.Trimesh((aligned.V - c) * s, aligned.F, process=False)
+    tgt = trimesh.Trimesh((pair.target.V - c) * s, pair.target.F, process=False)
+    faces = np.array([p.face for p in lm.source])
+    bary = np.array([p.barycentric for p in lm.source])
+    rt = np.array([p.position(pair.target) for p in lm.target])
+    fn = registration.nricp_amberg if method == "nricp_amberg" else registration.nricp_sumner
+    out = fn(src, tgt, source_landmarks=(faces, bary), target_positions=(rt - c) * s)
+    return np.asarray(out) / s + c
+
+
+def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_landmarks: int = 60,
+             held_every: int = 6, seed: int = 0, cache: bool = False) -> tuple[list, dict]:
+    """Run every method on one pair; returns table rows and the per-vertex errors per method."""
+    from ..pipeline import correspond
+    from ..stages.alignment import Alignment
+
+    n_total = int(round(n_landmarks * held_every / (held_every - 1)))
+    t0 = time.perf_counter()
+    if landmarks == "truth":
+        lm_all, _ = truth_landmarks(pair, n_total, seed=seed)
+    else:
+        from ..stages.landmarks import auto_landmarks
+        lm_all = auto_landmarks(pair.source, pair.target, n=n_total, seed=seed)
+    t_landmarks = time.perf_counter() - t0
+    lm, held = _split(lm_all, held_every)
+    held_f = np.array([p.face for p in held.source])
+    held_b = np.array([p.barycentric for p in held.source])
+
+    def at_held(V):                                          # the held-out source points, evaluated on V
+        return np.einsum("ki,kij->kj", held_b, V[pair.source.F[held_f]])
+    rows, curves = [], {}
+    lateral = pair.source.V[:, 0] - np.median(pair.source.V[:, 0])
+    aligned = Alignment(cache=False).run(pair.source, pair.target, lm).aligned
+    for method in methods:
+        tracemalloc.start()
+        t1 = time.perf_counter()
+        stage_seconds = {}
+        if method == "workbench":
+            res = correspond(pair.source, pair.target, lm, cache=cache)
+            X = res.new_source.V
+            stage_seconds = {f"s_{r.stage.split(' ')[0]}": r.seconds for r in res.timings.itertuples()}
+        else:
+            X = _peer(method, pair, lm, aligned)
+        seconds = time.perf_counter() - t1
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        err = correspondence_errors(X, pair.truth, pair.height)
+        held_err = 100 * np.linalg.norm(at_held(X) - at_held(pair.truth), axis=1).mean() / pair.height
+        rows.append({
+            "pair": pair.name, "landmarks": landmarks, "method": method,
+            "source_vertices": pair.source.n_vertices, "target_vertices": pair.target.n_vertices,
+            "n_landmarks": len(lm), "seconds": seconds, "s_landmarks_found": t_landmarks, **stage_seconds,
+            "peak_MiB": peak / 2**20, "mean_%": err["mean"], "p95_%": err["p95"], "max_%": err["max"],
+            "heldout_%": held_err, "flipped": flipped_triangles(pair.truth, X, pair.source.F),
+            "lr_swap_%": left_right_swaps(X, pair.truth, lateral),
+        })
+        curves[method] = cumulative_curve(err["per_vertex"], THRESHOLDS)
+    return rows, curves
+
+
+def _markdown(df: pd.DataFrame) -> str:
+    cols = ["pair", "landmarks", "method", "target_vertices", "seconds", "mean_%", "p95_%", "max_%",
+            "heldout_%", "flipped", "lr_swap_%", "peak_MiB"]
+    d = df[[c for c in cols if c in df.columns]].copy()
+    for c in d.columns:
+        if d[c].dtype.kind == "f":
+            d[c] = d[c].map(lambda v: f"{v:.3g}")
+    head = "| " + " | ".join(d.columns) + " |\n|" + "---|" * len(d.columns) + "\n"
+    return head + "".join("| " + " | ".join(str(v) for v in row) + " |\n" for row in d.itertuples(index=False))
+
+
+def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_modes=("truth", "auto"),
+                  shapes=None, remeshes=("decimate", "topology"), n_landmarks: int = 60, seed: int = 0,
+                  progress: bool = True) -> pd.DataFrame:
+    """Run the benchmark and write ``correspondence.{csv,md}`` and the cumulative-error plot into `out`."""
+    from tqdm import tqdm
+
+    kw = {} if shapes is None else {"shapes": shapes}
+    pairs = correspondence_pairs(remeshes=remeshes, seed=seed, **kw)
+    rows, curves = [], {}
+    jobs = [(p, m) for p in pairs for m in landmark_modes]
+    for pair, mode in tqdm(jobs, desc="correspondence benchmark", disable=not progress):
+        r, c = run_pair(pair, mode, methods, n_landmarks=n_landmarks, seed=seed)
+        rows += r
+        curves[(pair.name, mode)] = c
+    df = pd.DataFrame(rows)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out / "correspondence.csv") as fh:
+        df.to_csv(fh, index=False)
+    summary = df.groupby(["landmarks", "method"])[["seconds", "mean_%", "p95_%", "max_%"]].median().reset_index()
+    with atomic_write(out / "correspondence.md") as fh:
+        fh.write("# Correspondence benchmark\n\nMakeHuman default body (13380 vertices) -> shape variants, "
+                 "remeshed and moved; errors in % of the target's height against the true positions.\n"
+                 "Command: `workbench experiments correspondence`.\n\n## Every run\n\n")
+        fh.write(_markdown(df))
+        fh.write("\n## Medians over pairs\n\n")
+        fh.write(_markdown(summary))
+    _plot_curves(curves, out / "correspondence_cumulative.png")
+    return df
+
+
+def _plot_curves(curves: dict, path: Path) -> None:
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(curves)
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.2), sharey=True, squeeze=False)
+    for ax, key in zip(axes[0], keys):
+        for method, curve in curves[key].items():
+            ax.plot(THRESHOLDS, curve, label=method)
+        ax.set_title(f"{key[0]}\n{key[1]} landmarks", fontsize=8)
+        ax.set_xlabel("error (% of height)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("% of vertices below")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    with atomic_write(path, "wb") as fh:
+        fh.write(buf.getvalue())

@@ -1,0 +1,153 @@
+"""Source/target pairs with known answers, built from MakeHuman's shape variants.
+
+A shape variant shares the base mesh's topology, so the true position of
+every source vertex on the target is known: it is the same vertex on the
+variant. Remeshing the variant (quadric decimation, or another MPFB2
+topology carried onto the variant's shape) and moving it by a similarity
+gives a realistic target whose answer is still known.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..errors import WorkbenchError
+from ..model import Mesh
+
+__all__ = ["CorrespondencePair", "TARGET_SHAPES", "correspondence_pair", "correspondence_pairs",
+           "decimate", "carry_topology"]
+
+#: the benchmark's target shapes (MakeHuman macro parameters)
+TARGET_SHAPES = {
+    "tall_heavy_man": "tall_heavy_man",
+    "short_thin_woman": "gender=0,weight=0.15,muscle=0.3,height=0.2",
+    "child": "child",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class CorrespondencePair:
+    """A source mesh, a target mesh and the truth.
+
+    Attributes
+    ----------
+    name : str
+    source : Mesh
+        ``n`` vertices.
+    target : Mesh
+        Any topology.
+    truth : (n, 3) float64
+        The true position of each source vertex on the target (in the target's frame).
+    height : float
+        The target body's height (its extent along its own up axis), for errors in %.
+    target_true_source_vertex : (m,) int64 or None
+        For same-topology targets, the source vertex each target vertex came from.
+    """
+
+    name: str
+    source: Mesh
+    target: Mesh
+    truth: np.ndarray
+    height: float
+    target_true_source_vertex: np.ndarray | None = None
+
+
+def decimate(mesh: Mesh, fraction: float) -> tuple[Mesh, np.ndarray]:
+    """Quadric-error decimation (libigl ``qslim``) to about ``fraction`` of the faces.
+
+    Returns
+    -------
+    Mesh
+        The decimated mesh.
+    (m,) int64
+        For each kept vertex, the vertex of `mesh` it came from (qslim moves
+        vertices, so positions differ slightly).
+    """
+    import igl
+
+    if not 0 < fraction <= 1:
+        raise WorkbenchError(f"decimate: fraction must be in (0, 1], got {fraction}")
+    out = igl.qslim(mesh.V, mesh.F, max(4, int(round(fraction * mesh.n_faces))))
+    U, G, J, I = out[-4:]
+    return Mesh(U, G, name=f"{mesh.name}-qslim{fraction:g}"), np.asarray(I, dtype=np.int64)
+
+
+def carry_topology(topology: Mesh, base: Mesh, variant: Mesh) -> Mesh:
+    """Carry another topology onto a shape variant.
+
+    Each vertex of `topology` (a mesh of the same body as `base`) is written
+    as a surface point of `base` (closest point: face + barycentric) and that
+    point is evaluated on `variant` (same topology as `base`).
+    """
+    import igl
+
+    _, faces, _ = igl.point_mesh_squared_distance(topology.V, base.V, base.F)[:3]
+    faces = np.asarray(faces, dtype=np.int64)
+    tri = base.V[base.F[faces]]
+    bary = igl.barycentric_coordinates(topology.V, tri[:, 0].copy(), tri[:, 1].copy(), tri[:, 2].copy())
+    bary = np.clip(bary, 0, None)
+    bary /= bary.sum(axis=1, keepdims=True)
+    V = np.einsum("ki,kij->kj", bary, variant.V[variant.F[faces]])
+    return Mesh(V, topology.F, name=f"{topology.name}-on-{variant.name}")
+
+
+def _move(V: np.ndarray, seed: int) -> tuple[float, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    R = Rotation.from_euler("yxz", [rng.uniform(-60, 60), rng.uniform(-10, 10), rng.uniform(-10, 10)],
+                            degrees=True).as_matrix()
+    s = float(rng.uniform(0.8, 1.25))
+    t = rng.uniform(-3, 3, size=3)
+    return s, R, t
+
+
+def correspondence_pair(shape: str, *, remesh: str = "decimate", fraction: float = 0.4,
+                        topology: str = "notoes", move: bool = True, seed: int = 0) -> CorrespondencePair:
+    """One benchmark pair: MakeHuman's default body -> a remeshed, moved shape variant.
+
+    Parameters
+    ----------
+    shape : str
+        A key of :data:`TARGET_SHAPES`, a preset name or a ``Shape.parse`` string.
+    remesh : {"decimate", "topology", "none"}
+        ``decimate``: the variant decimated to `fraction` of its faces;
+        ``topology``: the MPFB2 topology `topology` carried onto the variant;
+        ``none``: the variant itself (same topology as the source).
+    move : bool
+        Apply a random similarity (rotation about up of +-60 deg, tilt +-10 deg,
+        scale 0.8-1.25, a translation) to the target and the truth.
+    """
+    from ..assets import makehuman as mh
+
+    spec = TARGET_SHAPES.get(shape, shape)
+    source = mh.load_body_mesh(mh.Shape())
+    variant = mh.load_body_mesh(mh.Shape.parse(spec))
+    truth = np.array(variant.V)
+    came_from = None
+    if remesh == "decimate":
+        target, came_from = decimate(variant, fraction)
+    elif remesh == "topology":
+        target = carry_topology(mh.load_topology(topology), mh.load_body_mesh(None), variant)
+    elif remesh == "none":
+        target, came_from = variant, np.arange(variant.n_vertices)
+    else:
+        raise WorkbenchError(f"correspondence_pair: remesh must be decimate, topology or none, got {remesh!r}")
+    height = float(np.ptp(target.V[:, 1]))
+    if move:
+        s, R, t = _move(target.V, seed)
+        target = target.with_vertices(s * target.V @ R.T + t)
+        truth = s * truth @ R.T + t
+        height *= s
+    name = f"{shape}/{remesh}" + (f"-{fraction:g}" if remesh == "decimate" else f"-{topology}" if remesh == "topology" else "")
+    target = dataclasses.replace(target, name=name)
+    return CorrespondencePair(name, source, target, truth, height, came_from)
+
+
+def correspondence_pairs(*, shapes=tuple(TARGET_SHAPES), remeshes=("decimate", "topology"), fraction: float = 0.4,
+                         topology: str = "notoes", seed: int = 0) -> list[CorrespondencePair]:
+    """The benchmark's pairs: every shape with every remeshing."""
+    return [correspondence_pair(s, remesh=r, fraction=fraction, topology=topology, seed=seed + k)
+            for k, (s, r) in enumerate((s, r) for s in shapes for r in remeshes)]

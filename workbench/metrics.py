@@ -1,0 +1,69 @@
+"""Errors against ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import WorkbenchError
+
+__all__ = ["correspondence_errors", "cumulative_curve", "flipped_triangles", "left_right_swaps"]
+
+
+def correspondence_errors(X: np.ndarray, truth: np.ndarray, height: float) -> dict:
+    """Per-vertex distance of found positions ``X : (n, 3)`` to ``truth : (n, 3)``, in % of `height`.
+
+    Returns
+    -------
+    dict
+        ``mean``, ``p95``, ``max`` (percent of height) and ``per_vertex : (n,) float64``.
+    """
+    X, truth = np.asarray(X, dtype=np.float64), np.asarray(truth, dtype=np.float64)
+    if X.shape != truth.shape:
+        raise WorkbenchError(f"correspondence_errors: X {X.shape} and truth {truth.shape} differ")
+    if not height > 0:
+        raise WorkbenchError(f"correspondence_errors: height must be positive, got {height}")
+    e = 100.0 * np.linalg.norm(X - truth, axis=1) / height
+    return {"mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "max": float(e.max()), "per_vertex": e}
+
+
+def cumulative_curve(errors: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """% of vertices whose error is below each threshold (the Princeton correspondence protocol)."""
+    errors = np.sort(np.asarray(errors, dtype=np.float64))
+    return 100.0 * np.searchsorted(errors, np.asarray(thresholds), side="right") / len(errors)
+
+
+def flipped_triangles(V_before: np.ndarray, V_after: np.ndarray, F: np.ndarray) -> int:
+    """Triangles whose normal turned by more than 90 degrees between two embeddings of one topology."""
+    def normals(V):
+        t = V[F]
+        return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    return int(np.sum(np.einsum("ij,ij->i", normals(V_before), normals(V_after)) < 0))
+
+
+def left_right_swaps(X: np.ndarray, truth: np.ndarray, lateral: np.ndarray) -> float:
+    """% of lateral vertices that landed nearer the mirror image of their true position.
+
+    Parameters
+    ----------
+    X, truth : (n, 3) float64
+        Found and true positions on the target.
+    lateral : (n,) float64
+        Each source vertex's signed distance from the source's mid-sagittal plane
+        (e.g. its x coordinate for a body facing +z).
+
+    The target's own left-right axis is taken as the direction from the
+    truth's right-side centroid to its left-side centroid; only vertices
+    farther than 5 % of the width from the mid-plane count.
+    """
+    X, truth, lateral = (np.asarray(a, dtype=np.float64) for a in (X, truth, lateral))
+    far = np.abs(lateral) > 0.05 * np.ptp(lateral)
+    left, right = far & (lateral > 0), far & (lateral < 0)
+    if not left.any() or not right.any():
+        return 0.0
+    axis = truth[left].mean(axis=0) - truth[right].mean(axis=0)
+    axis /= np.linalg.norm(axis)
+    centre = 0.5 * (truth[left].mean(axis=0) + truth[right].mean(axis=0))
+    mirrored = truth - 2 * ((truth - centre) @ axis)[:, None] * axis
+    d_true = np.linalg.norm(X - truth, axis=1)
+    d_mirror = np.linalg.norm(X - mirrored, axis=1)
+    return float(100.0 * np.mean(d_mirror[far] < d_true[far]))

@@ -1,0 +1,190 @@
+"""The geometric correspondence pipeline: landmarks -> alignment -> fairing -> fitting -> final model.
+
+Each stage is cached on disk (see :mod:`workbench.stages.base`), so a
+notebook re-running the pipeline recomputes only what a changed parameter
+affects. :func:`correspond` is the public entry point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .errors import WorkbenchError
+from .model import Landmarks, Mesh
+from .stages.alignment import Alignment, AlignmentParams, AlignmentResult
+from .stages.base import Stage
+from .stages.correspondence import FinalModel, FinalModelResult
+from .stages.fairing import Fairing, FairingParams, FairingResult
+from .stages.fitting import Fitting, FittingParams, FittingResult
+
+__all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams"]
+
+
+@dataclass(frozen=True)
+class AutoLandmarksParams:
+    """Automatic landmarks: how many pairs, and the seed of the sampling."""
+
+    n: int = 60
+    seed: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class AutoLandmarksResult:
+    landmarks: Landmarks
+    seconds: float = 0.0
+
+
+class AutoLandmarks(Stage):
+    """``AutoLandmarks(n=60).run(source, target)`` -> landmarks found without user input."""
+
+    name = "auto_landmarks"
+    version = 1
+    Params = AutoLandmarksParams
+
+    @staticmethod
+    def compute(p: AutoLandmarksParams, source: Mesh, target: Mesh) -> AutoLandmarksResult:
+        from .stages.landmarks import auto_landmarks
+        return AutoLandmarksResult(auto_landmarks(source, target, n=p.n, seed=p.seed))
+
+
+@dataclass(frozen=True, eq=False)
+class CorrespondenceResult:
+    """Every intermediate of :func:`correspond`.
+
+    Attributes
+    ----------
+    new_source : Mesh
+        Source topology, target shape.
+    aligned, faired_source, faired_target, fitted : Mesh
+    landmarks : Landmarks
+    alignment, fairing, fitting, final : stage results (with their histories)
+    timings : pandas.DataFrame
+        One row per stage: seconds, whether it came from the cache, vertex counts.
+    """
+
+    new_source: Mesh
+    aligned: Mesh
+    faired_source: Mesh
+    faired_target: Mesh
+    fitted: Mesh
+    landmarks: Landmarks
+    alignment: AlignmentResult
+    fairing: FairingResult
+    fitting: FittingResult
+    final: FinalModelResult
+    timings: pd.DataFrame = field(repr=False)
+
+
+_STAGE_PARAMS = {"alignment": AlignmentParams, "fairing": FairingParams, "fitting": FittingParams,
+                 "landmarks": AutoLandmarksParams}
+
+
+def _route(params: dict) -> dict:
+    """Split flat keyword parameters (``lambda1=``, ``mu1=``...) by stage; ``fairing={...}`` also works."""
+    out = {k: {} for k in _STAGE_PARAMS}
+    for key, value in params.items():
+        if key in _STAGE_PARAMS:
+            if dataclasses.is_dataclass(value):
+                value = dataclasses.asdict(value)
+            if not isinstance(value, dict):
+                raise WorkbenchError(f"correspond: {key}= expects a dict or {_STAGE_PARAMS[key].__name__}")
+            out[key].update(value)
+            continue
+        owners = [s for s, P in _STAGE_PARAMS.items() if key in {f.name for f in dataclasses.fields(P)}]
+        if not owners:
+            raise WorkbenchError(f"correspond: unknown parameter {key!r}")
+        for owner in owners:                 # shared names (preset, solver, tol...) set every stage that has them
+            out[owner].setdefault(key, value)
+    return out
+
+
+class Pipeline:
+    """The stages in order, each with its parameters; ``run`` returns a :class:`CorrespondenceResult`."""
+
+    def __init__(self, *, cache: bool | str | os.PathLike = True, **params):
+        routed = _route(params)
+        self.cache = cache
+        self.landmark_stage = AutoLandmarks(AutoLandmarksParams(**routed["landmarks"]), cache=cache)
+        self.alignment = Alignment(AlignmentParams(**routed["alignment"]), cache=cache)
+        self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
+        self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
+        self.final = FinalModel(cache=cache)
+
+    def _landmarks(self, landmarks, source: Mesh, target: Mesh) -> tuple[Landmarks, dict]:
+        t0 = time.perf_counter()
+        if isinstance(landmarks, Landmarks):
+            from .stages.landmarks import validate_landmarks
+            validate_landmarks(landmarks, source, target)
+            return landmarks, {"stage": "landmarks", "seconds": time.perf_counter() - t0, "cached": False}
+        if isinstance(landmarks, str) and landmarks == "auto":
+            cached = self.landmark_stage.is_cached(source, target)
+            res = self.landmark_stage.run(source, target)
+            return res.landmarks, {"stage": "landmarks (auto)", "seconds": time.perf_counter() - t0, "cached": cached}
+        if isinstance(landmarks, (str, os.PathLike)):
+            from .stages.landmarks import load_landmarks
+            lm = load_landmarks(Path(landmarks), source, target)
+            return lm, {"stage": "landmarks (file)", "seconds": time.perf_counter() - t0, "cached": False}
+        raise WorkbenchError("correspond: landmarks must be a file path, a Landmarks object or 'auto', "
+                             f"got {type(landmarks).__name__}")
+
+    def _timed(self, stage: Stage, label: str, *inputs):
+        cached = stage.is_cached(*inputs)
+        t0 = time.perf_counter()
+        result = stage.run(*inputs)
+        return result, {"stage": label, "seconds": time.perf_counter() - t0, "cached": cached}
+
+    def run(self, source: Mesh, target: Mesh, landmarks="auto") -> CorrespondenceResult:
+        for what, m in (("source", source), ("target", target)):
+            if not isinstance(m, Mesh):
+                raise WorkbenchError(f"correspond: {what} must be a Mesh, got {type(m).__name__}")
+        rows = []
+        lm, row = self._landmarks(landmarks, source, target)
+        rows.append(row)
+        al, row = self._timed(self.alignment, "alignment", source, target, lm)
+        rows.append(row)
+        fa, row = self._timed(self.fairing, "fairing", al.aligned, target, lm)
+        rows.append(row)
+        fi, row = self._timed(self.fitting, "fitting", fa.faired_source, fa.faired_target, lm, al.aligned)
+        rows.append(row)
+        fm, row = self._timed(self.final, "final model", fi.fitted, fa.faired_target, target)
+        rows.append(row)
+        timings = pd.DataFrame(rows)
+        timings["source_vertices"] = source.n_vertices
+        timings["target_vertices"] = target.n_vertices
+        return CorrespondenceResult(new_source=fm.new_source, aligned=al.aligned, faired_source=fa.faired_source,
+                                    faired_target=fa.faired_target, fitted=fi.fitted, landmarks=lm,
+                                    alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings)
+
+
+def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache: bool | str = True,
+               **params) -> CorrespondenceResult:
+    """Geometric correspondence: give the source's topology the target's shape.
+
+    Parameters
+    ----------
+    source_mesh, target_mesh : Mesh
+        Any topologies.
+    landmarks : path, Landmarks or "auto"
+        A landmark JSON file, pairs in memory, or ``"auto"`` to find them.
+    cache : bool or path
+        Cache stage results on disk (default location, or this folder); False to recompute.
+    **params
+        Stage parameters, flat (``lambda1=0.2, mu1=10, form="thesis"``) or by stage
+        (``fairing={...}``, ``fitting=FittingParams(...)``). A flat name that several
+        stages have (``preset``, ``solver``, ``tol``, ``max_iterations``) sets all of
+        them; a by-stage value wins over a flat one.
+
+    Returns
+    -------
+    CorrespondenceResult
+        ``.new_source`` (source topology, target shape), ``.aligned``, ``.faired_source``,
+        ``.faired_target``, ``.fitted``, ``.timings`` and every stage's result.
+    """
+    return Pipeline(cache=cache, **params).run(source_mesh, target_mesh, landmarks)

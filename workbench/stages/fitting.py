@@ -1,0 +1,216 @@
+"""Fitting (thesis section 3.4): deform the faired source B_s onto the faired target B_t.
+
+    E_fit(x) = m1 / sum A * sum_i A_i ||Lap x_i - delta_i||^2 + m2 / n * sum_i ||x_i - c_i||^2
+             + m3 / K * sum_k ||r_k^s - rbar_k^t||^2
+
+``Lap = M^-1 L`` of B_s (fixed), ``delta_i`` the Laplacian coordinates of B_s,
+``c_i`` the closest point of ``x_i`` on B_t (recomputed every outer
+iteration, libigl AABB tree) and ``rbar^t`` the target landmarks on B_t.
+For fixed ``c`` the energy is quadratic with a constant operator, so one
+factorisation serves every outer iteration.
+
+``rotate_laplacian=True`` rotates each ``delta_i`` by the best
+rotation of vertex ``i``'s one-ring from B_s to the current ``x`` (the local
+step of as-rigid-as-possible deformation) before each solve. The linear
+Laplacian-coordinate term of the thesis is not rotation-invariant: where a
+limb bends or tilts differently on the target, its unrotated coordinates
+resist the fit; ``False`` (default) reproduces the thesis. With the
+stiffness schedule (``anneal``) the benchmark found no gain from the rotations
+(0.199 vs 0.202 % mean error) at four times the cost, so they are off by default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .. import solvers
+from ..errors import WorkbenchError
+from ..geometry.closest import ClosestPointQuery
+from ..geometry.operators import laplace_beltrami, laplacian, vertex_areas
+from ..model import Landmarks, Mesh
+from .base import Stage
+from .fairing import landmark_matrix, normalizing_similarity
+
+__all__ = ["FittingParams", "FittingResult", "Fitting", "one_ring_rotations"]
+
+
+@dataclass(frozen=True)
+class FittingParams:
+    """Parameters of the fit (defaults: the thesis' weights).
+
+    Attributes
+    ----------
+    mu1 : float
+        Stiffness (1; 10 for stiff, 0.1 to follow detail), scaled by `anneal`.
+    mu2 : float
+        Closest-point attraction (1).
+    mu3 : float
+        Landmark attraction (thesis: 10; default 100, which the benchmark measured
+        better: 0.26 -> 0.21 % mean error on the tall heavy man).
+    preset : {"elastiface", "thesis"}
+    rotate_laplacian : bool
+        Rotate the Laplacian coordinates by each one-ring's best rotation (see module docstring).
+    anneal : tuple of float
+        Stiffness schedule: the fit runs once per entry with ``mu1 * entry``, each
+        continuing from the previous one (as non-rigid ICP lowers its stiffness),
+        so the body is first matched stiffly and then in detail. ``(1.0,)`` is the thesis.
+    max_iterations : int
+        Cap on outer iterations per schedule entry (closest points recomputed each; thesis: 2-3).
+    tol : float
+        Stop when no vertex moved more than ``tol`` (units of sqrt(area)).
+    solver : {"lbfgs", "direct"}
+    """
+
+    mu1: float = 1.0
+    mu2: float = 1.0
+    mu3: float = 100.0
+    preset: str = "elastiface"
+    rotate_laplacian: bool = False
+    anneal: tuple = (1.0, 0.1, 0.01, 0.001)
+    max_iterations: int = 10
+    tol: float = 1e-4
+    solver: str = "lbfgs"
+
+    def __post_init__(self):
+        for name in ("mu1", "mu2", "mu3", "tol"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise WorkbenchError(f"FittingParams.{name}: expected a non-negative number, got {v}")
+        if self.mu2 == 0 and self.mu3 == 0:
+            raise WorkbenchError("FittingParams: mu2 and mu3 cannot both be 0 (nothing pulls towards the target)")
+        if self.solver not in ("lbfgs", "direct"):
+            raise WorkbenchError(f"FittingParams.solver: expected 'lbfgs' or 'direct', got {self.solver!r}")
+        if self.max_iterations < 1:
+            raise WorkbenchError("FittingParams.max_iterations: expected >= 1")
+        anneal = tuple(float(a) for a in self.anneal)
+        if not anneal or not all(np.isfinite(a) and a > 0 for a in anneal):
+            raise WorkbenchError(f"FittingParams.anneal: expected positive multipliers, got {self.anneal!r}")
+        object.__setattr__(self, "anneal", anneal)
+
+
+@dataclass(frozen=True, eq=False)
+class FittingResult:
+    """The fitted source and its history.
+
+    Attributes
+    ----------
+    fitted : Mesh
+        Source topology, lying on (near) B_t, in the input frame.
+    distance : (iterations,) float64
+        Mean distance to B_t after each outer iteration (input units).
+    energy : (iterations,) float64
+        E_fit after each solve (normalised frame).
+    iterations : int
+    solver_info : list of dict
+    seconds : float
+    """
+
+    fitted: Mesh
+    distance: np.ndarray
+    energy: np.ndarray
+    iterations: int
+    solver_info: list = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def one_ring_rotations(L: sp.spmatrix, X0: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``(n, 3, 3)``: per vertex, the rotation best mapping its one-ring edges of `X0` onto `X`.
+
+    Edge ``(i, j)`` is weighted by ``max(L[i, j], 0)`` (cotangent weights);
+    the rotation maximises ``sum_j w_ij (x_j - x_i) . R (x0_j - x0_i)`` (Kabsch, no reflection).
+    """
+    C = sp.triu(L, k=1).tocoo()
+    i, j, w = C.row, C.col, np.maximum(C.data, 0.0) + 1e-12
+    e0, e = X0[j] - X0[i], X[j] - X[i]
+    outer = w[:, None, None] * np.einsum("ka,kb->kab", e, e0)
+    S = np.zeros((len(X), 3, 3))
+    np.add.at(S, i, outer)
+    np.add.at(S, j, outer)
+    U, _, Vt = np.linalg.svd(S)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[:, :, 2] *= d[:, None]
+    return U @ Vt
+
+
+class Fitting(Stage):
+    """Fit B_s onto B_t (see the module docstring).
+
+    ``Fitting(**params).run(faired_source, faired_target, landmarks, reference)`` -> :class:`FittingResult`;
+    `reference` (optional, the aligned source) gives the Laplacian and the areas.
+    """
+
+    name = "fitting"
+    version = 1
+    Params = FittingParams
+
+    @staticmethod
+    def compute(p: FittingParams, source: Mesh, target: Mesh, landmarks: Landmarks,
+                reference: Mesh | None = None) -> FittingResult:
+        if len(landmarks) < 3:
+            raise WorkbenchError(f"fitting: needs at least 3 landmark pairs, got {len(landmarks)}")
+        landmarks.check_on(source, target)
+        centre, scale = normalizing_similarity(target)
+        X0 = (source.V - centre) * scale
+        Xt = (target.V - centre) * scale
+        n = len(X0)
+        # Operators come from the reference mesh (the aligned source): fairing shrinks small
+        # features (fingers, toes) into near-degenerate triangles whose cotangents and areas
+        # would make the system numerically singular; the Laplacian coordinates are B_s's.
+        Xr = X0 if reference is None else (reference.V - centre) * scale
+        if reference is not None and (reference.n_vertices != n or not np.array_equal(reference.F, source.F)):
+            raise WorkbenchError("fitting: the reference mesh must have the faired source's topology")
+        L = laplacian(Xr, source.F, preset=p.preset)
+        A_s = vertex_areas(Xr, source.F, preset=p.preset)
+        area_sum = float(A_s.sum())
+        S = landmark_matrix(landmarks.source, source)
+        K = S.shape[0]
+        R_t = landmark_matrix(landmarks.target, target) @ Xt          # (K, 3) target landmarks on B_t
+        delta0 = (L @ X0) / A_s[:, None]                               # Laplacian coordinates of B_s
+        Lap = laplace_beltrami(Xr, source.F, preset=p.preset)
+        I = sp.identity(n, format="csr")
+        query = ClosestPointQuery(Xt, target.F)
+        X = X0.copy()
+        distances, energies, infos = [], [], []
+        it = 0
+        for stage_k, factor_k in enumerate(p.anneal):
+            mu1 = p.mu1 * factor_k
+            factor = None
+            for _ in range(p.max_iterations):
+                cp = query.query(X)
+                distances.append(float(np.sqrt(cp.sqr_distance).mean()) / scale)
+                delta = delta0
+                if p.rotate_laplacian and it > 0:
+                    delta = np.einsum("nab,nb->na", one_ring_rotations(L, X0, X), delta0)
+                # E_fit as a sum of least-squares terms (value and gradient exact to rounding)
+                energy = (solvers.QuadraticEnergy.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
+                                                               name="smoothness")
+                          + solvers.QuadraticEnergy.least_squares(I, cp.points, weights=np.full(n, p.mu2 / n),
+                                                                  name="closest points")
+                          + solvers.QuadraticEnergy.least_squares(S, R_t, weights=np.full(K, p.mu3 / K),
+                                                                  name="landmarks"))
+                if factor is None:                 # the operator is fixed within a schedule entry
+                    factor = solvers.factorize(energy.A)
+                where = f"fitting (schedule {stage_k}, outer iteration {it})"
+                if p.solver == "direct":
+                    X_new, info = solvers.solve_direct(energy, factor=factor, stage=where)
+                else:
+                    X_new, info = solvers.minimize_lbfgs(energy.value_and_gradient, X, preconditioner=factor,
+                                                         stage=where)
+                if not np.all(np.isfinite(X_new)):
+                    raise WorkbenchError(f"{where}: the solve gave non-finite positions")
+                energies.append(float(energy.value_and_gradient(X_new)[0]))
+                infos.append(info)
+                moved = float(np.linalg.norm(X_new - X, axis=1).max())
+                X = X_new
+                it += 1
+                if moved < p.tol:
+                    break
+        cp = query.query(X)
+        distances.append(float(np.sqrt(cp.sqr_distance).mean()) / scale)
+        fitted = dataclasses.replace(source.with_vertices(X / scale + centre), name=f"fitted({source.name})")
+        return FittingResult(fitted=fitted, distance=np.array(distances), energy=np.array(energies),
+                             iterations=len(energies), solver_info=infos)
