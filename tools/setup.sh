@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up everything the workbench needs on a fresh machine, idempotently:
 #   - Debian packages: libassimp5 (assimp, read by pyassimp in the tests),
+#     libsuitesparse-dev (CHOLMOD, built into scikit-sparse for the solvers),
 #     OpenGL/EGL/OSMesa libraries for pyvista's off-screen rendering;
 #   - a virtual environment in .venv with the package (editable) and its extras.
 # Re-running it only installs what is missing.
