@@ -88,3 +88,15 @@ def test_parameter_routing_and_errors(pair):
     few = Landmarks(lm.source[:2], lm.target[:2])
     with pytest.raises(WorkbenchError, match="at least 3"):
         correspond(p.source, p.target, few, cache=False)
+
+
+def test_bad_meshes_are_refused_or_cleaned(pair):
+    from workbench.model import Mesh
+    p, lm = pair
+    bad = Mesh(p.target.V, np.vstack([p.target.F, p.target.F[:1]]))  # a duplicate face
+    with pytest.raises(WorkbenchError, match="target mesh"):
+        correspond(p.source, bad, lm, cache=False)
+    extra = Mesh(np.vstack([p.target.V, [[1e3, 1e3, 1e3]]]), p.target.F)   # an unreferenced vertex
+    res = correspond(p.source, extra, lm, cache=False)
+    assert np.all(np.isfinite(res.new_source.V))
+    assert np.linalg.norm(res.new_source.V - 1e3, axis=1).min() > 100

@@ -6,6 +6,8 @@
                                    write DIR/character.{dae,bvh,obj} for other tools
 ``workbench experiments correspondence [--out reports] [--methods ...] [--landmarks truth auto]``
                                    the correspondence benchmark: tables and plots in reports/
+``workbench experiments solvers [--sizes ...]``
+                                   factorisations and L-BFGS vs the direct solve, per size
 """
 
 from __future__ import annotations
@@ -115,6 +117,16 @@ def _cmd_experiments(args) -> int:
     return 0
 
 
+def _cmd_solvers(args) -> int:
+    from .experiments import solvers as bench
+
+    fac, sol = bench.run_benchmark(out=args.out, sizes=tuple(args.sizes))
+    print(fac.to_string(index=False))
+    print(sol.to_string(index=False))
+    print(f"wrote {args.out}/factorizations.{{csv,md}} and {args.out}/solvers.{{csv,md}}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .assets.motions import MOTIONS
 
@@ -156,6 +168,10 @@ def build_parser() -> argparse.ArgumentParser:
     corr.add_argument("--n-landmarks", type=int, default=60)
     corr.add_argument("--seed", type=int, default=0)
     corr.set_defaults(func=_cmd_experiments)
+    sol = esub.add_parser("solvers", help="factorisations, and L-BFGS against the direct solve, per size")
+    sol.add_argument("--out", default="reports")
+    sol.add_argument("--sizes", nargs="+", type=int, default=[5000, 13380, 53514])
+    sol.set_defaults(func=_cmd_solvers)
     return parser
 
 

@@ -13,7 +13,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from .errors import WorkbenchError
@@ -144,6 +143,7 @@ class Pipeline:
         for what, m in (("source", source), ("target", target)):
             if not isinstance(m, Mesh):
                 raise WorkbenchError(f"correspond: {what} must be a Mesh, got {type(m).__name__}")
+        source, target = _checked(source, "source mesh"), _checked(target, "target mesh")
         rows = []
         lm, row = self._landmarks(landmarks, source, target)
         rows.append(row)
@@ -161,6 +161,26 @@ class Pipeline:
         return CorrespondenceResult(new_source=fm.new_source, aligned=al.aligned, faired_source=fa.faired_source,
                                     faired_target=fa.faired_target, fitted=fi.fitted, landmarks=lm,
                                     alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings)
+
+
+def _checked(mesh: Mesh, what: str) -> Mesh:
+    """Refuse what the method cannot live with; drop unreferenced vertices (logged, with a map back).
+
+    Zero-area or duplicate faces and non-manifold edges raise WorkbenchError
+    (:func:`workbench.geometry.checks.check_mesh`); several components are
+    allowed and logged. Faces keep their order, so landmarks stay valid;
+    ``Mesh.vertex_map`` of the result maps back to the input's numbering.
+    """
+    import logging
+
+    from .geometry.checks import check_mesh, clean_mesh
+
+    report = check_mesh(mesh, what=what)
+    if report.n_components > 1:
+        logging.getLogger(__name__).info("%s has %d components", what, report.n_components)
+    if len(report.unreferenced_vertices):
+        mesh, _ = clean_mesh(mesh, what=what)
+    return mesh
 
 
 def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache: bool | str = True,
