@@ -14,7 +14,9 @@ from ..errors import WorkbenchError
 from ..model import Mesh, Skeleton
 
 __all__ = ["configure", "mesh_plotter", "skeleton_polydata", "weights_plotter", "show_side_by_side",
-           "screenshot", "render_frames", "motion_player"]
+           "screenshot", "render_frames", "motion_player", "scalar_plotter", "show_scalars_side_by_side",
+           "overlay_plotter", "show_overlays_side_by_side", "landmarks_plotter", "add_markers", "marker_radius",
+           "OVERLAY_COLORS"]
 
 WINDOW_SIZE = (640, 640)
 _configured = False
@@ -226,3 +228,292 @@ def motion_player(mesh: Mesh, frames_V: np.ndarray, *, skeleton: Skeleton | None
     box = widgets.VBox([widgets.HBox([play, slider]), image])
     box.show_frame = show_frame
     return box
+
+
+# ------------------------------------------------------------------ correspondence views
+#: the two colours of overlaid meshes: source (warm) and target (cool)
+OVERLAY_COLORS = ("#e08a3c", "#3f7fbf")
+
+
+def _check_values(mesh: Mesh, values, what: str) -> np.ndarray:
+    v = np.asarray(values, dtype=np.float64).ravel()
+    if v.shape != (mesh.n_vertices,):
+        raise WorkbenchError(f"{what}: expected {mesh.n_vertices} values (one per vertex), got shape "
+                             f"{np.shape(values)}")
+    if not np.all(np.isfinite(v)):
+        raise WorkbenchError(f"{what}: non-finite value at vertex {int(np.flatnonzero(~np.isfinite(v))[0])}")
+    return v
+
+
+def _union_bounds(meshes: Sequence[Mesh]) -> np.ndarray:
+    allb = np.stack([m.bounds() for m in meshes])
+    return np.stack([allb[:, 0].min(0), allb[:, 1].max(0)])
+
+
+def scalar_plotter(mesh: Mesh, values: np.ndarray, *, clim: tuple[float, float] | None = None,
+                   cmap: str = "YlOrRd", title: str | None = None, scalar_bar_title: str = "value",
+                   show_scalar_bar: bool = True, plotter=None, bounds: np.ndarray | None = None):
+    """A heat map of any per-vertex quantity ``values : (n,) float`` on `mesh`.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        ``n`` vertices.
+    values : (n,) array_like of float
+        One finite value per vertex (an error, a distance...; computed elsewhere).
+    clim : (lo, hi), optional
+        Colour range; default the values' range.
+    cmap : str
+        A matplotlib colour map name; the default (light yellow to dark red)
+        keeps low values light, so the body's shading stays readable.
+    title, scalar_bar_title : str
+    show_scalar_bar : bool
+    plotter : pyvista.Plotter, optional
+        Draw into this plotter's active subplot.
+    bounds : (2, 3) float64, optional
+        Frame the camera on these bounds (default: the mesh's).
+
+    Returns
+    -------
+    pyvista.Plotter
+    """
+    v = _check_values(mesh, values, "scalar_plotter")
+    lo, hi = (float(v.min()), float(v.max())) if clim is None else (float(clim[0]), float(clim[1]))
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+        raise WorkbenchError(f"scalar_plotter: clim must be two finite numbers lo <= hi, got {clim!r}")
+    if hi == lo:
+        hi = lo + 1.0
+    p = plotter or _plotter()
+    pd = _polydata(mesh.V, mesh.F)
+    pd.point_data[scalar_bar_title] = v
+    p.add_mesh(pd, scalars=scalar_bar_title, cmap=cmap, clim=[lo, hi], show_scalar_bar=False, name="scalars")
+    if show_scalar_bar:
+        bar = p.add_scalar_bar(title=scalar_bar_title, color="black", fmt="%.2g", vertical=False, n_labels=5,
+                               position_x=0.2, position_y=0.03, width=0.6, height=0.07, title_font_size=14,
+                               label_font_size=12)
+        bar.SetTextPositionToPrecedeScalarBar()             # numbers under the bar, title above
+    if title:
+        p.add_text(title, font_size=11, color="black")
+    _front_camera(p, mesh.bounds() if bounds is None else bounds)
+    return p
+
+
+def show_scalars_side_by_side(meshes: Sequence[Mesh], values: Sequence[np.ndarray], *,
+                              titles: Sequence[str] | None = None, clim: tuple[float, float] | None = None,
+                              cmap: str = "YlOrRd", scalar_bar_title: str = "value",
+                              window_size: tuple[int, int] | None = None):
+    """Heat maps of per-vertex values on several meshes, one colour range, one row.
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh
+        ``k`` meshes (any topologies).
+    values : sequence of (n_i,) float arrays
+        ``values[i]`` has one value per vertex of ``meshes[i]``.
+    titles : sequence of str, optional
+    clim : (lo, hi), optional
+        Shared colour range (default: the range of all values), so the panels compare.
+    cmap, scalar_bar_title : str
+        One scalar bar is drawn, under the last panel.
+    window_size : (w, h), optional
+        Default 400 x 640 pixels per panel.
+
+    Returns
+    -------
+    pyvista.Plotter
+    """
+    n = len(meshes)
+    if n == 0 or len(values) != n:
+        raise WorkbenchError(f"show_scalars_side_by_side: expected as many value arrays as meshes "
+                             f"(>= 1), got {len(values)} for {n} meshes")
+    vals = [_check_values(m, v, f"show_scalars_side_by_side: values[{i}]")
+            for i, (m, v) in enumerate(zip(meshes, values))]
+    if clim is None:
+        clim = (min(float(v.min()) for v in vals), max(float(v.max()) for v in vals))
+    p = _plotter(shape=(1, n), window_size=window_size or (400 * n, 640))
+    for i, (m, v) in enumerate(zip(meshes, vals)):
+        p.subplot(0, i)
+        scalar_plotter(m, v, clim=clim, cmap=cmap, title=titles[i] if titles else None,
+                       scalar_bar_title=scalar_bar_title, show_scalar_bar=(i == n - 1), plotter=p)
+    return p
+
+
+def overlay_plotter(meshes: Sequence[Mesh], *, colors: Sequence[str] | None = None,
+                    labels: Sequence[str] | None = None, opacity: float = 0.6, title: str | None = None,
+                    plotter=None, bounds: np.ndarray | None = None):
+    """Several meshes in one view, one colour each (e.g. a source over its target).
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh
+        Drawn in their own coordinates, so a misalignment shows.
+    colors : sequence of str, optional
+        Default :data:`OVERLAY_COLORS` (source warm, target cool).
+    labels : sequence of str, optional
+        A name per mesh, written in its colour in a corner (up to 4).
+    opacity : float
+        In ``[0, 1]``.
+    title : str, optional
+    plotter : pyvista.Plotter, optional
+    bounds : (2, 3) float64, optional
+        Camera framing (default: the union of the meshes' bounds).
+
+    Returns
+    -------
+    pyvista.Plotter
+    """
+    if len(meshes) == 0:
+        raise WorkbenchError("overlay_plotter: no meshes")
+    colors = list(colors) if colors is not None else list(OVERLAY_COLORS)
+    if len(colors) < len(meshes):
+        raise WorkbenchError(f"overlay_plotter: {len(meshes)} meshes but {len(colors)} colours")
+    if not 0 <= opacity <= 1:
+        raise WorkbenchError(f"overlay_plotter: opacity must be in [0, 1], got {opacity}")
+    p = plotter or _plotter()
+    for i, m in enumerate(meshes):
+        p.add_mesh(_polydata(m.V, m.F), color=colors[i], opacity=opacity, name=f"overlay{i}")
+    if labels:
+        # coloured words in the corners (pyvista's legend is placed outside a subplot's viewport)
+        corners = ("lower_left", "lower_right", "upper_right", "lower_edge")
+        for i, lab in enumerate(labels[: len(corners)]):
+            p.add_text(str(lab), position=corners[i], font_size=12, color=colors[i], name=f"overlay-label{i}")
+    if title:
+        p.add_text(title, font_size=11, color="black")
+    _front_camera(p, _union_bounds(meshes) if bounds is None else bounds)
+    return p
+
+
+def show_overlays_side_by_side(groups: Sequence[Sequence[Mesh]], *, titles: Sequence[str] | None = None,
+                               colors: Sequence[str] | None = None, labels: Sequence[str] | None = None,
+                               opacity: float = 0.6, window_size: tuple[int, int] | None = None):
+    """Panels of overlaid meshes (:func:`overlay_plotter`), one row, e.g. before / after alignment.
+
+    Parameters
+    ----------
+    groups : sequence of sequences of Mesh
+        ``groups[i]`` are the meshes overlaid in panel ``i``.
+    titles : sequence of str, optional
+    colors, labels : sequences of str, optional
+        The same for every panel (the legend is drawn in the last one).
+    opacity : float
+    window_size : (w, h), optional
+
+    Returns
+    -------
+    pyvista.Plotter
+    """
+    n = len(groups)
+    if n == 0:
+        raise WorkbenchError("show_overlays_side_by_side: no panels")
+    p = _plotter(shape=(1, n), window_size=window_size or (560 * n, 640))
+    for i, g in enumerate(groups):
+        p.subplot(0, i)
+        overlay_plotter(g, colors=colors, labels=labels if i == n - 1 else None, opacity=opacity,
+                        title=titles[i] if titles else None, plotter=p)
+    return p
+
+
+def marker_radius(mesh: Mesh, *, fraction: float = 0.006) -> float:
+    """A marker sphere's radius for `mesh`: `fraction` of its bounding-box diagonal."""
+    if not (np.isfinite(fraction) and fraction > 0):
+        raise WorkbenchError(f"marker_radius: fraction must be a positive number, got {fraction!r}")
+    return float(fraction * np.linalg.norm(np.ptp(mesh.V, axis=0)) or fraction)
+
+
+def add_markers(plotter, P: np.ndarray, *, radius: float, color: str = "#c0392b", labels=None,
+                name: str = "markers", font_size: int = 12, scalars: np.ndarray | None = None,
+                cmap: str = "tab20", clim=None) -> None:
+    """Draw points ``P : (k, 3)`` as small spheres (not pickable), optionally labelled.
+
+    Parameters
+    ----------
+    plotter : pyvista.Plotter
+        Into its active subplot; an earlier drawing called `name` in that
+        subplot is replaced, and ``k = 0`` removes it.
+    P : (k, 3) float64
+    radius : float
+        Sphere radius (see :func:`marker_radius`).
+    color : str
+        Used when `scalars` is None.
+    labels : sequence of str, optional
+        One per point (e.g. the pair numbers).
+    name : str
+    font_size : int
+    scalars : (k,) float64, optional
+        Colour the spheres by value with `cmap` (e.g. the pair number, so a pair
+        has the same colour on both meshes).
+    cmap : str
+    clim : (lo, hi), optional
+    """
+    pv = _pv()
+    P = np.asarray(P, dtype=np.float64)
+    if P.size == 0:
+        P = P.reshape(0, 3)
+    if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
+        raise WorkbenchError(f"add_markers: expected finite points of shape (k, 3), got {P.shape}")
+    if labels is not None and len(labels) != len(P):
+        raise WorkbenchError(f"add_markers: {len(P)} points but {len(labels)} labels")
+    if not (np.isfinite(radius) and radius > 0):
+        raise WorkbenchError(f"add_markers: radius must be a positive number, got {radius!r}")
+    # pyvista removes labels by name in every subplot: make the name the subplot's own
+    name = f"{name}@{plotter.renderers.active_index}"
+    if len(P) == 0:
+        plotter.remove_actor(name, render=False)
+        plotter.remove_actor(name + "-labels", render=False)
+        return
+    cloud = pv.PolyData(P)
+    kw = {"color": color}
+    if scalars is not None:
+        cloud.point_data["marker"] = np.asarray(scalars, dtype=np.float64)
+        kw = {"scalars": "marker", "cmap": cmap, "show_scalar_bar": False,
+              "clim": clim if clim is not None else [0.0, max(1.0, float(np.max(scalars)))]}
+    glyphs = cloud.glyph(geom=pv.Sphere(radius=radius, theta_resolution=12, phi_resolution=12),
+                         scale=False, orient=False)
+    plotter.add_mesh(glyphs, pickable=False, reset_camera=False, name=name, smooth_shading=True, **kw)
+    if labels is not None:
+        plotter.add_point_labels(P, [str(s) for s in labels], font_size=font_size, show_points=False,
+                                 shape_opacity=0.25, always_visible=True, name=name + "-labels",
+                                 reset_camera=False, text_color="black", margin=1)
+    else:
+        plotter.remove_actor(name + "-labels", render=False)
+
+
+def landmarks_plotter(source: Mesh, target: Mesh, landmarks, *, labels=None, titles=("source", "target"),
+                      show_labels: bool = True, opacity: float = 1.0, radius_fraction: float = 0.006):
+    """Landmark pairs on both meshes, side by side: numbered spheres, one colour per pair.
+
+    Parameters
+    ----------
+    source, target : Mesh
+    landmarks : Landmarks
+        ``K`` pairs on `source` / `target` (their positions are evaluated
+        from the stored face + barycentric coordinates).
+    labels : sequence of str, optional
+        ``K`` labels (default the pair numbers 0..K-1).
+    titles : (str, str)
+    show_labels : bool
+    opacity : float
+        Of the meshes (lower it to see points on the far side).
+    radius_fraction : float
+        Sphere radius as a fraction of each mesh's bounding-box diagonal.
+
+    Returns
+    -------
+    pyvista.Plotter
+        Shape (1, 2).
+    """
+    from ..model import Landmarks
+    if not isinstance(landmarks, Landmarks):
+        raise WorkbenchError(f"landmarks_plotter: expected Landmarks, got {type(landmarks).__name__}")
+    K = len(landmarks)
+    if labels is not None and len(labels) != K:
+        raise WorkbenchError(f"landmarks_plotter: {K} landmarks but {len(labels)} labels")
+    Ps, Pt = landmarks.positions(source, target)
+    text = [str(k) for k in range(K)] if labels is None else list(labels)
+    p = _plotter(shape=(1, 2), window_size=(1100, 720))
+    for i, (mesh, P) in enumerate(((source, Ps), (target, Pt))):
+        p.subplot(0, i)
+        mesh_plotter(mesh, plotter=p, opacity=opacity, title=titles[i] if titles else None)
+        add_markers(p, P, radius=marker_radius(mesh, fraction=radius_fraction), labels=text if show_labels else None,
+                    scalars=np.arange(K), clim=[0, max(K - 1, 1)], name="landmarks", font_size=10)
+    return p
