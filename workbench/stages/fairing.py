@@ -99,7 +99,7 @@ class FairingParams:
     lambda3: float = 1.0
     preset: str = "elastiface"
     form: str = "flow"
-    wavelength: float = 0.02
+    wavelength: float = 0.005
     thesis_lbfgs_iterations: int = 10
     max_iterations: int = 10
     tol: float = 2e-3

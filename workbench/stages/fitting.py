@@ -30,6 +30,7 @@ import scipy.sparse as sp
 from .. import solvers
 from ..errors import WorkbenchError
 from ..geometry.closest import ClosestPointQuery
+from ..geometry.deformation import deformation_gradient_operator, face_adjacency, fourth_vertices
 from ..geometry.operators import laplace_beltrami, laplacian, vertex_areas
 from ..model import Landmarks, Mesh
 from .base import Stage
@@ -46,6 +47,13 @@ class FittingParams:
     ----------
     mu1 : float
         Stiffness (1; 10 for stiff, 0.1 to follow detail), scaled by `anneal`.
+    regularizer : {"deformation", "laplacian"}
+        ``laplacian``: the thesis' term ``sum_i A_i ||Lap x_i - delta_i||^2``;
+        ``deformation`` (default): the smoothness of the triangles' deformation
+        gradients, ``1/P sum_{f~g} ||T_f - T_g||^2`` over the ``P`` edge-adjacent
+        pairs (Sumner & Popovic 2004; see :mod:`workbench.geometry.deformation`),
+        which lets body parts rotate and scale smoothly. Measured on the benchmark's
+        child: 0.44 -> 0.14 % mean error, 889 -> 31 flipped triangles.
     mu2 : float
         Closest-point attraction (1).
     mu3 : float
@@ -68,9 +76,10 @@ class FittingParams:
     mu1: float = 1.0
     mu2: float = 1.0
     mu3: float = 100.0
+    regularizer: str = "deformation"
     preset: str = "elastiface"
     rotate_laplacian: bool = False
-    anneal: tuple = (1.0, 0.1, 0.01, 0.001)
+    anneal: tuple = (1.0, 0.1, 0.01, 0.001, 0.0001)
     max_iterations: int = 10
     tol: float = 1e-4
     solver: str = "lbfgs"
@@ -84,6 +93,9 @@ class FittingParams:
             raise WorkbenchError("FittingParams: mu2 and mu3 cannot both be 0 (nothing pulls towards the target)")
         if self.solver not in ("lbfgs", "direct"):
             raise WorkbenchError(f"FittingParams.solver: expected 'lbfgs' or 'direct', got {self.solver!r}")
+        if self.regularizer not in ("deformation", "laplacian"):
+            raise WorkbenchError("FittingParams.regularizer: expected 'deformation' or 'laplacian', "
+                                 f"got {self.regularizer!r}")
         if self.max_iterations < 1:
             raise WorkbenchError("FittingParams.max_iterations: expected >= 1")
         anneal = tuple(float(a) for a in self.anneal)
@@ -144,7 +156,7 @@ class Fitting(Stage):
     """
 
     name = "fitting"
-    version = 1
+    version = 2
     Params = FittingParams
 
     @staticmethod
@@ -170,28 +182,52 @@ class Fitting(Stage):
         K = S.shape[0]
         R_t = landmark_matrix(landmarks.target, target) @ Xt          # (K, 3) target landmarks on B_t
         delta0 = (L @ X0) / A_s[:, None]                               # Laplacian coordinates of B_s
-        Lap = laplace_beltrami(Xr, source.F, preset=p.preset)
-        I = sp.identity(n, format="csr")
+        Q = solvers.QuadraticEnergy
+        if p.regularizer == "deformation":
+            # unknowns Y = [x; fourth vertices]; rest frames from the reference, start from B_s
+            m = source.n_faces
+            G = deformation_gradient_operator(Xr, source.F)
+            adj = face_adjacency(source.F)
+            P = len(adj)
+            Dp = sp.csr_matrix((np.r_[np.ones(P), -np.ones(P)], (np.r_[np.arange(P), np.arange(P)], adj.T.ravel())),
+                               shape=(P, m))
+            smooth_op = (sp.kron(Dp, sp.identity(3)) @ G).tocsr()
+            X = np.vstack([X0, fourth_vertices(X0, source.F)])
+            pad = lambda M: sp.hstack([M, sp.csr_matrix((M.shape[0], m))]).tocsr()
+        else:
+            Lap = laplace_beltrami(Xr, source.F, preset=p.preset)
+            X = X0.copy()
+            pad = lambda M: M
+        I_n, S_n = pad(sp.identity(n, format="csr")), pad(S)
         query = ClosestPointQuery(Xt, target.F)
-        X = X0.copy()
         distances, energies, infos = [], [], []
         it = 0
+        landmark_term = Q.least_squares(S_n, R_t, weights=np.full(K, p.mu3 / K), name="landmarks")
+        w_closest = np.full(n, p.mu2 / n)
         for stage_k, factor_k in enumerate(p.anneal):
             mu1 = p.mu1 * factor_k
             factor = None
+            fixed = None
             for _ in range(p.max_iterations):
-                cp = query.query(X)
+                cp = query.query(X[:n])
                 distances.append(float(np.sqrt(cp.sqr_distance).mean()) / scale)
-                delta = delta0
-                if p.rotate_laplacian and it > 0:
-                    delta = np.einsum("nab,nb->na", one_ring_rotations(L, X0, X), delta0)
-                # E_fit as a sum of least-squares terms (value and gradient exact to rounding)
-                energy = (solvers.QuadraticEnergy.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
-                                                               name="smoothness")
-                          + solvers.QuadraticEnergy.least_squares(I, cp.points, weights=np.full(n, p.mu2 / n),
-                                                                  name="closest points")
-                          + solvers.QuadraticEnergy.least_squares(S, R_t, weights=np.full(K, p.mu3 / K),
-                                                                  name="landmarks"))
+                if p.regularizer == "deformation":
+                    if fixed is None:          # smoothness + landmarks: the same all through this entry
+                        fixed = landmark_term + Q.least_squares(
+                            smooth_op, np.zeros((smooth_op.shape[0], 3)),
+                            weights=np.full(smooth_op.shape[0], mu1 / P), name="smoothness")
+                else:
+                    delta = delta0
+                    if p.rotate_laplacian and it > 0:
+                        delta = np.einsum("nab,nb->na", one_ring_rotations(L, X0, X), delta0)
+                    fixed = landmark_term + Q.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
+                                                            name="smoothness")
+                # E_fit as a sum of least-squares terms (value and gradient exact to rounding); only the
+                # closest points change between outer iterations, so only their term is rebuilt
+                closest = solvers.LeastSquaresTerm(I_n, cp.points, w_closest, name="closest points")
+                A_c, B_c, c_c = closest.expanded()
+                energy = Q(fixed.A + A_c, fixed.B + B_c, fixed.c + c_c, name="E_fit",
+                           terms=fixed.terms + (closest,))
                 if factor is None:                 # the operator is fixed within a schedule entry
                     factor = solvers.factorize(energy.A)
                 where = f"fitting (schedule {stage_k}, outer iteration {it})"
@@ -204,11 +240,12 @@ class Fitting(Stage):
                     raise WorkbenchError(f"{where}: the solve gave non-finite positions")
                 energies.append(float(energy.value_and_gradient(X_new)[0]))
                 infos.append(info)
-                moved = float(np.linalg.norm(X_new - X, axis=1).max())
+                moved = float(np.linalg.norm(X_new[:n] - X[:n], axis=1).max())
                 X = X_new
                 it += 1
                 if moved < p.tol:
                     break
+        X = X[:n]
         cp = query.query(X)
         distances.append(float(np.sqrt(cp.sqr_distance).mean()) / scale)
         fitted = dataclasses.replace(source.with_vertices(X / scale + centre), name=f"fitted({source.name})")
