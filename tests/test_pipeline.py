@@ -27,8 +27,8 @@ def test_pipeline_improves_on_alignment_and_lands_on_target(pair):
     res = correspond(p.source, p.target, lm, cache=False)
     aligned = correspondence_errors(res.aligned.V, p.truth, p.height)["mean"]
     new = correspondence_errors(res.new_source.V, p.truth, p.height)
-    assert new["mean"] < 0.5 * aligned
-    assert new["mean"] < 0.6 and new["p95"] < 1.6          # measured 0.3 / 0.8 on this pair
+    assert new["mean"] < 0.25 * aligned                      # alignment alone: 1.24 % on this pair
+    assert new["mean"] < 0.25 and new["p95"] < 0.7          # measured 0.153 / 0.463
     assert res.new_source.n_vertices == p.source.n_vertices
     assert np.array_equal(res.new_source.F, p.source.F)
     assert list(res.timings["stage"]) == ["landmarks", "alignment", "fairing", "fitting", "final model"]
@@ -47,6 +47,15 @@ def test_lbfgs_matches_direct_reference(pair):
     g_d = Fitting(cache=False, solver="direct").run(f_d.faired_source, f_d.faired_target, lm, al.aligned)
     assert np.allclose(g_l.energy, g_d.energy, rtol=1e-6)
     assert np.abs(g_l.fitted.V - g_d.fitted.V).max() < 1e-5 * size
+
+
+def test_thesis_laplacian_regularizer_is_kept_and_worse_here(pair):
+    p, lm = pair
+    default = correspond(p.source, p.target, lm, cache=False)
+    thesis = correspond(p.source, p.target, lm, cache=False, regularizer="laplacian")
+    e_default = correspondence_errors(default.new_source.V, p.truth, p.height)["mean"]
+    e_thesis = correspondence_errors(thesis.new_source.V, p.truth, p.height)["mean"]
+    assert e_default < e_thesis < 1.0
 
 
 def test_thesis_form_runs_and_shrinks_less_than_collapse(pair):
