@@ -192,15 +192,20 @@ def _plot_curves(curves: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     keys = list(curves)
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.2), sharey=True, squeeze=False)
-    for ax, key in zip(axes[0], keys):
+    ncols = min(4, len(keys))
+    nrows = -(-len(keys) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 3.0 * nrows), sharey=True, squeeze=False)
+    for ax in axes.ravel()[len(keys):]:
+        ax.set_visible(False)
+    for ax, key in zip(axes.ravel(), keys):
         for method, curve in curves[key].items():
             ax.plot(THRESHOLDS, curve, label=method)
         ax.set_title(f"{key[0]}\n{key[1]} landmarks", fontsize=8)
         ax.set_xlabel("error (% of height)")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("% of vertices below")
-    axes[0][-1].legend(fontsize=7)
+    for row in axes:
+        row[0].set_ylabel("% of vertices below")
+    axes.ravel()[len(keys) - 1].legend(fontsize=7)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
