@@ -40,12 +40,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import WorkbenchError
-from ..geometry.operators import laplace_beltrami, vertex_areas
+from ..geometry.operators import laplace_beltrami, normalization, vertex_areas
 from ..model import Landmarks, Mesh
 from .. import solvers
 from .base import Stage
 
-__all__ = ["FairingParams", "FairingResult", "Fairing", "landmark_matrix", "normalizing_similarity"]
+__all__ = ["FairingParams", "FairingResult", "Fairing", "landmark_matrix"]
 
 
 def landmark_matrix(points, mesh: Mesh) -> sp.csr_matrix:
@@ -55,17 +55,6 @@ def landmark_matrix(points, mesh: Mesh) -> sp.csr_matrix:
     cols = np.concatenate([mesh.F[p.face] for p in points]) if K else np.zeros(0, dtype=np.int64)
     vals = np.concatenate([p.barycentric for p in points]) if K else np.zeros(0)
     return sp.csr_matrix((vals, (rows, cols)), shape=(K, mesh.n_vertices))
-
-
-def normalizing_similarity(target: Mesh) -> tuple[np.ndarray, float]:
-    """``(centre (3,), scale)`` with ``(V - centre) * scale`` of unit total area for `target`."""
-    t = target.V[target.F]
-    area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum()
-    if not area > 0:
-        raise WorkbenchError(f"fairing: target mesh {target.name!r} has zero area")
-    w = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
-    centre = (w[:, None] * t.mean(axis=1)).sum(axis=0) / w.sum()
-    return centre, 1.0 / np.sqrt(area)
 
 
 @dataclass(frozen=True)
@@ -155,7 +144,7 @@ class Fairing(Stage):
     """
 
     name = "fairing"
-    version = 1
+    version = 2
     Params = FairingParams
 
     @staticmethod
@@ -163,9 +152,8 @@ class Fairing(Stage):
         if len(landmarks) < 3:
             raise WorkbenchError(f"fairing: needs at least 3 landmark pairs, got {len(landmarks)}")
         landmarks.check_on(source, target)
-        centre, scale = normalizing_similarity(target)
-        Xs = (source.V - centre) * scale
-        Xt = (target.V - centre) * scale
+        norm = normalization(target.V, target.F, mode="area")     # the target gets unit area
+        Xs, Xt = norm.apply(source.V), norm.apply(target.V)
         ns, nt = len(Xs), len(Xt)
         Ss, St = landmark_matrix(landmarks.source, source), landmark_matrix(landmarks.target, target)
         K = Ss.shape[0]
@@ -215,8 +203,7 @@ class Fairing(Stage):
             X, R_prev = X_new, R_new
             if motions[-1] < p.tol:
                 break
-        Vs = X[:ns] / scale + centre
-        Vt = X[ns:] / scale + centre
+        Vs, Vt = norm.undo(X[:ns]), norm.undo(X[ns:])
         return FairingResult(
             faired_source=dataclasses.replace(source.with_vertices(Vs), name=f"B_s({source.name})"),
             faired_target=dataclasses.replace(target.with_vertices(Vt), name=f"B_t({target.name})"),

@@ -31,10 +31,10 @@ from .. import solvers
 from ..errors import WorkbenchError
 from ..geometry.closest import ClosestPointQuery
 from ..geometry.deformation import deformation_gradient_operator, face_adjacency, fourth_vertices
-from ..geometry.operators import laplace_beltrami, laplacian, vertex_areas
+from ..geometry.operators import laplace_beltrami, laplacian, normalization, vertex_areas
 from ..model import Landmarks, Mesh
 from .base import Stage
-from .fairing import landmark_matrix, normalizing_similarity
+from .fairing import landmark_matrix
 
 __all__ = ["FittingParams", "FittingResult", "Fitting", "one_ring_rotations"]
 
@@ -156,7 +156,7 @@ class Fitting(Stage):
     """
 
     name = "fitting"
-    version = 2
+    version = 3
     Params = FittingParams
 
     @staticmethod
@@ -165,14 +165,13 @@ class Fitting(Stage):
         if len(landmarks) < 3:
             raise WorkbenchError(f"fitting: needs at least 3 landmark pairs, got {len(landmarks)}")
         landmarks.check_on(source, target)
-        centre, scale = normalizing_similarity(target)
-        X0 = (source.V - centre) * scale
-        Xt = (target.V - centre) * scale
+        norm = normalization(target.V, target.F, mode="area")     # the target gets unit area
+        X0, Xt = norm.apply(source.V), norm.apply(target.V)
         n = len(X0)
         # Operators come from the reference mesh (the aligned source): fairing shrinks small
         # features (fingers, toes) into near-degenerate triangles whose cotangents and areas
         # would make the system numerically singular; the Laplacian coordinates are B_s's.
-        Xr = X0 if reference is None else (reference.V - centre) * scale
+        Xr = X0 if reference is None else norm.apply(reference.V)
         if reference is not None and (reference.n_vertices != n or not np.array_equal(reference.F, source.F)):
             raise WorkbenchError("fitting: the reference mesh must have the faired source's topology")
         L = laplacian(Xr, source.F, preset=p.preset)
@@ -210,7 +209,7 @@ class Fitting(Stage):
             fixed = None
             for _ in range(p.max_iterations):
                 cp = query.query(X[:n])
-                distances.append(float(np.sqrt(cp.sqr_distance).mean()) / scale)
+                distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
                 if p.regularizer == "deformation":
                     if fixed is None:          # smoothness + landmarks: the same all through this entry
                         fixed = landmark_term + Q.least_squares(
@@ -247,7 +246,7 @@ class Fitting(Stage):
                     break
         X = X[:n]
         cp = query.query(X)
-        distances.append(float(np.sqrt(cp.sqr_distance).mean()) / scale)
-        fitted = dataclasses.replace(source.with_vertices(X / scale + centre), name=f"fitted({source.name})")
+        distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
+        fitted = dataclasses.replace(source.with_vertices(norm.undo(X)), name=f"fitted({source.name})")
         return FittingResult(fitted=fitted, distance=np.array(distances), energy=np.array(energies),
                              iterations=len(energies), solver_info=infos)
