@@ -83,15 +83,10 @@ def carry_topology(topology: Mesh, base: Mesh, variant: Mesh) -> Mesh:
     as a surface point of `base` (closest point: face + barycentric) and that
     point is evaluated on `variant` (same topology as `base`).
     """
-    import igl
+    from ..geometry.closest import ClosestPointQuery, evaluate
 
-    _, faces, _ = igl.point_mesh_squared_distance(topology.V, base.V, base.F)[:3]
-    faces = np.asarray(faces, dtype=np.int64)
-    tri = base.V[base.F[faces]]
-    bary = igl.barycentric_coordinates(topology.V, tri[:, 0].copy(), tri[:, 1].copy(), tri[:, 2].copy())
-    bary = np.clip(bary, 0, None)
-    bary /= bary.sum(axis=1, keepdims=True)
-    V = np.einsum("ki,kij->kj", bary, variant.V[variant.F[faces]])
+    cp = ClosestPointQuery(base.V, base.F).query(topology.V)
+    V = evaluate(variant, cp.faces, cp.barycentric)
     return Mesh(V, topology.F, name=f"{topology.name}-on-{variant.name}")
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import WorkbenchError
-from ..geometry.closest import ClosestPointQuery
+from ..geometry.closest import ClosestPointQuery, evaluate
 from ..model import Mesh
 from .base import Stage
 
@@ -63,7 +63,7 @@ class FinalModel(Stage):
             raise WorkbenchError("final model: B_t must have the target's topology "
                                  f"({faired_target.n_vertices} vs {target.n_vertices} vertices)")
         cp = ClosestPointQuery(faired_target.V, faired_target.F).query(fitted.V)
-        V = np.einsum("ki,kij->kj", cp.barycentric, target.V[target.F[cp.faces]])
+        V = evaluate(target, cp.faces, cp.barycentric)
         if not np.all(np.isfinite(V)):
             raise WorkbenchError("final model: non-finite positions")
         new = dataclasses.replace(fitted.with_vertices(V), name=f"new_source({target.name})")

@@ -174,13 +174,9 @@ class Fitting(Stage):
         Xr = X0 if reference is None else norm.apply(reference.V)
         if reference is not None and (reference.n_vertices != n or not np.array_equal(reference.F, source.F)):
             raise WorkbenchError("fitting: the reference mesh must have the faired source's topology")
-        L = laplacian(Xr, source.F, preset=p.preset)
-        A_s = vertex_areas(Xr, source.F, preset=p.preset)
-        area_sum = float(A_s.sum())
         S = landmark_matrix(landmarks.source, source)
         K = S.shape[0]
         R_t = landmark_matrix(landmarks.target, target) @ Xt          # (K, 3) target landmarks on B_t
-        delta0 = (L @ X0) / A_s[:, None]                               # Laplacian coordinates of B_s
         Q = solvers.QuadraticEnergy
         if p.regularizer == "deformation":
             # unknowns Y = [x; fourth vertices]; rest frames from the reference, start from B_s
@@ -194,7 +190,11 @@ class Fitting(Stage):
             X = np.vstack([X0, fourth_vertices(X0, source.F)])
             pad = lambda M: sp.hstack([M, sp.csr_matrix((M.shape[0], m))]).tocsr()
         else:
+            L = laplacian(Xr, source.F, preset=p.preset)
+            A_s = vertex_areas(Xr, source.F, preset=p.preset)
+            area_sum = float(A_s.sum())
             Lap = laplace_beltrami(Xr, source.F, preset=p.preset)
+            delta0 = Lap @ X0                                          # Laplacian coordinates of B_s
             X = X0.copy()
             pad = lambda M: M
         I_n, S_n = pad(sp.identity(n, format="csr")), pad(S)

@@ -1336,14 +1336,12 @@ def true_target_positions(landmarks: Landmarks, truth_mesh: Mesh, *,
     target_mesh : Mesh, optional
         If given (a target of another topology with the shape of
         `truth_mesh`), the points are moved to their closest points on it
-        (libigl ``point_mesh_squared_distance``).
+        (:func:`workbench.geometry.closest.closest_points`).
 
     Returns
     -------
     (K, 3) float64
     """
-    import igl
-
     _check_mesh(truth_mesh, "true_target_positions: truth_mesh")
     if not isinstance(landmarks, Landmarks):
         raise WorkbenchError(f"true_target_positions: expected Landmarks, got {type(landmarks).__name__}")
@@ -1352,8 +1350,8 @@ def true_target_positions(landmarks: Landmarks, truth_mesh: Mesh, *,
     P = _positions(landmarks.source, truth_mesh)
     if target_mesh is not None:
         _check_mesh(target_mesh, "true_target_positions: target_mesh")
-        _, _, P = igl.point_mesh_squared_distance(np.ascontiguousarray(P), np.ascontiguousarray(target_mesh.V),
-                                                  np.ascontiguousarray(target_mesh.F))
+        from ..geometry.closest import closest_points
+        P = closest_points(P, target_mesh.V, target_mesh.F).points
     return np.asarray(P, dtype=np.float64)
 
 
