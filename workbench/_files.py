@@ -7,7 +7,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "atomic_directory"]
 
 
 @contextlib.contextmanager
@@ -40,4 +40,56 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", *, encoding: str | No
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False, inputs=()):
+    """Build a directory in a temporary sibling; on success move it to `path` in one rename.
+
+    Yields the temporary folder to write into. If the block raises, nothing is
+    left behind and an existing `path` is untouched. An existing non-empty
+    `path` is replaced only with ``overwrite=True``, and never when one of
+    `inputs` (paths read by the run) lies inside it.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp()) / "out"
+    >>> with atomic_directory(d) as tmp:
+    ...     _ = (tmp / "a.txt").write_text("hi")
+    >>> sorted(p.name for p in d.iterdir())
+    ['a.txt']
+    """
+    import shutil
+
+    from .errors import WorkbenchError
+
+    path = Path(path).absolute()
+    for inp in inputs:
+        try:
+            Path(inp).resolve().relative_to(path.resolve())
+        except ValueError:
+            continue
+        raise WorkbenchError(f"output directory {path} holds an input ({inp}); choose another --out",
+                             path=path)
+    if path.exists() and not path.is_dir():
+        raise WorkbenchError("output path exists and is not a directory", path=path)
+    if path.is_dir() and any(path.iterdir()) and not overwrite:
+        raise WorkbenchError("output directory is not empty (pass overwrite=True / --overwrite to replace it)",
+                             path=path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    try:
+        yield tmp
+        old = None
+        if path.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
+            os.rmdir(old)
+            os.replace(path, old)
+        os.replace(tmp, path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise

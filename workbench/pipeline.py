@@ -85,20 +85,21 @@ _STAGE_PARAMS = {"alignment": AlignmentParams, "fairing": FairingParams, "fittin
                  "landmarks": AutoLandmarksParams}
 
 
-def _route(params: dict) -> dict:
+def _route(params: dict, table: dict | None = None, *, who: str = "correspond") -> dict:
     """Split flat keyword parameters (``lambda1=``, ``mu1=``...) by stage; ``fairing={...}`` also works."""
-    out = {k: {} for k in _STAGE_PARAMS}
+    table = _STAGE_PARAMS if table is None else table
+    out = {k: {} for k in table}
     for key, value in params.items():
-        if key in _STAGE_PARAMS:
+        if key in table:
             if dataclasses.is_dataclass(value):
                 value = dataclasses.asdict(value)
             if not isinstance(value, dict):
-                raise WorkbenchError(f"correspond: {key}= expects a dict or {_STAGE_PARAMS[key].__name__}")
+                raise WorkbenchError(f"{who}: {key}= expects a dict or {table[key].__name__}")
             out[key].update(value)
             continue
-        owners = [s for s, P in _STAGE_PARAMS.items() if key in {f.name for f in dataclasses.fields(P)}]
+        owners = [s for s, P in table.items() if key in {f.name for f in dataclasses.fields(P)}]
         if not owners:
-            raise WorkbenchError(f"correspond: unknown parameter {key!r}")
+            raise WorkbenchError(f"{who}: unknown parameter {key!r}")
         for owner in owners:                 # shared names (preset, solver, tol...) set every stage that has them
             out[owner].setdefault(key, value)
     return out

@@ -18,6 +18,7 @@ from .model import Character, Motion, Skeleton, Skin
 __all__ = [
     "forward_kinematics", "rest_world_transforms", "rest_inverse_bind", "skinning_matrices",
     "linear_blend_skinning", "pose_mesh", "joint_positions", "bake_rest_rotations",
+    "bind_pose_character",
 ]
 
 
@@ -187,3 +188,48 @@ def bake_rest_rotations(skeleton: Skeleton, motion: Motion | None = None):
             R[:, j] = np.swapaxes(Gr[:, p], -1, -2) @ Gr[:, j]
             T[:, j] = np.einsum("fba,fb->fa", Gr[:, p], G[:, j, :3, 3] - G[:, p, :3, 3])
     return baked, dataclasses.replace(motion, rotations=R, translations=T)
+
+
+def bind_pose_character(character: Character, *, tol: float = 1e-5) -> Character:
+    """The same character with its skeleton's rest pose moved to the bind pose.
+
+    Skeleton transfer places joints where they are when the mesh is bound,
+    i.e. at ``inverse(inverse_bind)``; Collada files may store joints in
+    another rest pose. This returns a character whose mesh is the bind-shape
+    mesh (``bind_shape`` applied), whose skeleton's rest world transforms are
+    the bind transforms, whose skin has rest-pose inverse bind matrices and an
+    identity bind shape, and whose motion has its local rotations re-expressed
+    so that every frame's world transforms (and so every posed vertex) are unchanged.
+    A character already in its bind pose (to `tol` of its size) is returned as is.
+
+    Raises
+    ------
+    WorkbenchError
+        If a bind matrix is not a rigid transform (scale or shear).
+    """
+    skel, skin = character.skeleton, character.skin
+    G_rest = rest_world_transforms(skel)
+    G_bind = np.linalg.inv(skin.inverse_bind)
+    size = float(np.ptp(character.mesh.V, axis=0).max()) or 1.0
+    if (np.abs(G_rest - G_bind).max() <= tol * size and np.allclose(skin.bind_shape, np.eye(4), atol=1e-12)):
+        return character
+    R = G_bind[:, :3, :3]
+    if not np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-5):
+        bad = int(np.argmax(np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(3)).max(axis=(1, 2))))
+        raise WorkbenchError(f"bind pose: the bind matrix of joint {skel.names[bad]!r} is not rigid "
+                             "(scale or shear); cannot move the skeleton to it")
+    local = np.empty_like(G_bind)
+    for j, p in enumerate(skel.parents):
+        local[j] = G_bind[j] if p < 0 else np.linalg.inv(G_bind[p]) @ G_bind[j]
+    U, _, Vt = np.linalg.svd(local[:, :3, :3])
+    rest_R = U @ Vt
+    new_skel = dataclasses.replace(skel, offsets=local[:, :3, 3], rest_rotations=rest_R)
+    V = character.mesh.V @ skin.bind_shape[:3, :3].T + skin.bind_shape[:3, 3]
+    new_skin = dataclasses.replace(skin, inverse_bind=rest_inverse_bind(new_skel), bind_shape=np.eye(4))
+    motion = character.motion
+    if motion is not None:
+        full = np.einsum("jab,fjbc->fjac", skel.rest_rotations, motion.rotations)
+        Rn = np.einsum("jba,fjbc->fjac", rest_R, full)
+        motion = dataclasses.replace(motion, rotations=Rn)
+    return dataclasses.replace(character, mesh=character.mesh.with_vertices(V), skeleton=new_skel,
+                               skin=new_skin, motion=motion)

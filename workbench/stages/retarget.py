@@ -1,0 +1,115 @@
+"""Motion retargeting: the source's motion played by the transferred skeleton.
+
+The transferred skeleton's rest frames already hold the orientation
+correction (:mod:`workbench.stages.orientation`), so the local rotations of
+the source's motion carry over unchanged: joint ``j`` turns about its own
+corrected axes, and the target limb's motion is the source's conjugated by
+``C_j``. Translations are changes from the rest pose, scaled by the
+leg-length ratio: ``t_t = o_t + s (t_s - o_s)`` in the parent's frame (``o``
+the rest offsets); for a root, whose frame is the world, the change is also
+turned by the source-to-target frame rotation (the alignment's ``R``), so a
+character turned by the alignment walks along its own forward axis.
+
+The scale ``s`` is the ratio of leg lengths (hip -> knee -> ankle, the mean
+of both sides) of the target and source skeletons when the joints can be
+recognised (:func:`workbench.assets.motions.find_roles`), else the ratio of
+the skeletons' total bone lengths.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..errors import WorkbenchError
+from ..model import Motion, Skeleton
+from ..skinning import joint_positions
+
+__all__ = ["leg_length", "root_scale", "retarget_motion"]
+
+
+def leg_length(skeleton: Skeleton) -> float:
+    """Mean hip -> knee -> ankle length of both legs (or the total bone length if no legs are recognised)."""
+    from ..assets.motions import find_roles
+
+    P = joint_positions(skeleton)
+    try:
+        roles = find_roles(skeleton)
+    except WorkbenchError:
+        roles = {}
+    lengths = []
+    for side in ("L", "R"):
+        hip, knee = roles.get(f"upper_leg.{side}"), roles.get(f"lower_leg.{side}")
+        foot = roles.get(f"foot.{side}")
+        if hip is None or knee is None:
+            continue
+        if foot is None:
+            kids = skeleton.children(knee)
+            if not len(kids):
+                continue
+            foot = int(kids[0])
+        lengths.append(np.linalg.norm(P[knee] - P[hip]) + np.linalg.norm(P[foot] - P[knee]))
+    if lengths and min(lengths) > 0:
+        return float(np.mean(lengths))
+    par = skeleton.parents
+    bones = [np.linalg.norm(P[j] - P[par[j]]) for j in range(skeleton.n_joints) if par[j] >= 0]
+    total = float(np.sum(bones)) if bones else 0.0
+    if total <= 0:
+        raise WorkbenchError("retarget: the skeleton has no bone of non-zero length; cannot scale the motion")
+    return total
+
+
+def root_scale(source: Skeleton, target: Skeleton) -> float:
+    """The translation scale ``leg_length(target) / leg_length(source)``."""
+    return leg_length(target) / leg_length(source)
+
+
+def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame_rotation=None,
+                    scale: float | None = None) -> Motion:
+    """Express a source motion on the transferred skeleton.
+
+    Parameters
+    ----------
+    source : Skeleton
+        ``J`` joints, the skeleton `motion` animates.
+    motion : Motion
+        ``(frames, J)`` local rotations and translations.
+    target : Skeleton
+        The transferred skeleton (same joints, in the same order).
+    frame_rotation : (3, 3) float64, keyword-only, optional
+        Rotation from the source's world frame to the target's (identity by default).
+    scale : float, keyword-only, optional
+        Translation scale; :func:`root_scale` by default.
+
+    Returns
+    -------
+    Motion
+        Same frames, frame time and rotations; translations rescaled.
+
+    Examples
+    --------
+    >>> s = Skeleton(["a", "b"], [-1, 0], [[0, 1, 0], [0, 1, 0]])
+    >>> t = Skeleton(["a", "b"], [-1, 0], [[0, 2, 0], [0, 2, 0]])
+    >>> m = Motion(1 / 30, np.tile(np.eye(3), (1, 2, 1, 1)), np.array([[[1, 1, 0], [0, 1, 0]]], float))
+    >>> retarget_motion(s, m, t, scale=2.0).translations[0].tolist()
+    [[2.0, 2.0, 0.0], [0.0, 2.0, 0.0]]
+    """
+    motion.check_skeleton(source)
+    if target.n_joints != source.n_joints or tuple(target.names) != tuple(source.names):
+        raise WorkbenchError("retarget: the target skeleton must have the source's joints, in the same order")
+    if not np.array_equal(target.parents, source.parents):
+        raise WorkbenchError("retarget: the target skeleton must have the source's hierarchy")
+    s = root_scale(source, target) if scale is None else float(scale)
+    if not np.isfinite(s) or s <= 0:
+        raise WorkbenchError(f"retarget: expected a positive finite scale, got {s}")
+    Q = np.eye(3) if frame_rotation is None else np.asarray(frame_rotation, dtype=np.float64)
+    if Q.shape != (3, 3) or not np.allclose(Q @ Q.T, np.eye(3), atol=1e-6):
+        raise WorkbenchError("retarget: frame_rotation must be a (3, 3) rotation")
+    d = motion.translations - source.offsets[None]          # (F, J, 3) changes from the rest pose
+    roots = source.parents < 0
+    d[:, roots] = d[:, roots] @ Q.T
+    T = target.offsets[None] + s * d
+    if not np.all(np.isfinite(T)):
+        raise WorkbenchError("retarget: non-finite translations")
+    return dataclasses.replace(motion, translations=T, name=motion.name)
