@@ -13,15 +13,68 @@ from workbench.io.obj import read_obj
 pytestmark = pytest.mark.assets
 
 
-def test_demo_writes_character_frames_and_report(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--frames", "2"]) == 0
-    report = json.loads((tmp_path / "report.json").read_text())
-    assert report["vertices"] == 13380 and report["frames"] >= 60
-    pngs = sorted(tmp_path.glob("frame_*.png"))
-    assert len(pngs) == 2 and all(p.stat().st_size > 10_000 for p in pngs)
-    c = read_collada(tmp_path / "character.dae")
-    assert c.mesh.n_vertices == 13380 and c.motion.n_frames == report["frames"]
+@pytest.fixture(scope="module")
+def demo_out(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    assert main(["demo", "--out", str(out), "--frames", "2", "--targets", "child"]) == 0
+    return out
+
+
+def test_demo_writes_source_transfer_frames_and_report(demo_out, capsys):
+    report = json.loads((demo_out / "report.json").read_text())
+    assert report["source"]["vertices"] == 13380 and report["source"]["frames"] >= 60
+    child = report["targets"]["child"]
+    assert child["target_vertices"] == 13380 and child["joints"] == report["source"]["joints"]
+    assert child["frames"] == report["source"]["frames"] and "fitting" in child["seconds"]
+    for folder in ("source", "child"):
+        pngs = sorted((demo_out / folder).glob("frame_*.png"))
+        assert len(pngs) == 2 and all(p.stat().st_size > 10_000 for p in pngs)
+    c = read_collada(demo_out / "child" / "character.dae")
+    assert c.mesh.n_vertices == 13380 and c.motion.n_frames == child["frames"]
+    assert c.skin.max_influences <= 4
+    # the child is smaller than the source: its transferred skeleton is too
+    src = read_collada(demo_out / "source" / "character.dae")
+    assert np.ptp(c.mesh.V[:, 1]) < 0.8 * np.ptp(src.mesh.V[:, 1])
+
+
+def test_transfer_command_from_demo_files(demo_out, tmp_path, capsys):
+    out = tmp_path / "t"
+    args = ["transfer", "--source", str(demo_out / "source" / "character.dae"),
+            "--skeleton", str(demo_out / "source" / "character.bvh"),
+            "--target", str(demo_out / "child" / "character.obj"),
+            "--landmarks", str(demo_out / "child" / "landmarks.json"), "--out", str(out)]
+    assert main(args) == 0
+    assert {p.name for p in out.iterdir()} >= {"character.dae", "character.bvh", "character.obj",
+                                                "new_source.obj", "report.json"}
+    c = read_collada(out / "character.dae")
+    ref = read_collada(demo_out / "child" / "character.dae")
+    assert c.mesh.n_vertices == ref.mesh.n_vertices and c.skeleton.n_joints == ref.skeleton.n_joints
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["landmarks"] == json.loads((demo_out / "child" / "report.json").read_text())["landmarks"]
     assert "wrote" in capsys.readouterr().out
+    # the same folder again: refused without --overwrite, nothing changed
+    before = (out / "report.json").read_bytes()
+    assert main(args) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert (out / "report.json").read_bytes() == before
+    # writing into the folder that holds an input is refused
+    assert main(args[:-1] + [str(demo_out / "child"), "--overwrite"]) == 2
+    assert "holds an input" in capsys.readouterr().err
+    assert (demo_out / "child" / "character.dae").is_file()
+
+
+def test_transfer_command_rejects_a_motion_of_another_skeleton(demo_out, tmp_path, capsys):
+    bvh = tmp_path / "other.bvh"
+    bvh.write_text("HIERARCHY\nROOT hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition "
+                   "Zrotation Xrotation Yrotation\n End Site\n {\n  OFFSET 0 1 0\n }\n}\n"
+                   "MOTION\nFrames: 1\nFrame Time: 0.0333333\n0 0 0 0 0 0\n")
+    code = main(["transfer", "--source", str(demo_out / "source" / "character.dae"), "--motion", str(bvh),
+                 "--target", str(demo_out / "child" / "character.obj"), "--auto-landmarks",
+                 "--out", str(tmp_path / "o")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "other.bvh" in err and "no joint named" in err
+    assert not (tmp_path / "o").exists()
 
 
 def test_export_makehuman_with_shape(tmp_path):

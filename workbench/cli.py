@@ -1,6 +1,10 @@
 """The ``workbench`` command.
 
-``workbench demo``                 the MakeHuman character walking, written as Collada + PNG frames
+``workbench demo``                 the MakeHuman walk transferred onto three bodies: Collada, BVH, OBJ,
+                                   PNG frames and report.json in reports/demo/
+``workbench transfer --source SRC.dae [--skeleton S.bvh] [--motion M.bvh] --target T.obj
+                   (--landmarks L.json | --auto-landmarks) --out DIR``
+                                   rig and animate a target mesh from a source character
 ``workbench assets fetch``         download and unpack the MakeHuman assets into the cache
 ``workbench assets export makehuman --rig NAME --motion NAME [--shape k=v,...] --out DIR``
                                    write DIR/character.{dae,bvh,obj} for other tools
@@ -43,47 +47,124 @@ def _export_makehuman(rig: str, motion: str, shape: str | None, out: Path, *, fp
             "seconds_write": time.perf_counter() - t1}
 
 
+#: the demo's targets: name -> (MakeHuman shape, other topology or None)
+DEMO_TARGETS = {
+    "tall_heavy_man": ("tall_heavy_man", None),
+    "child": ("child", None),
+    "muscular_man_notoes": ("muscular_man", "notoes"),
+}
+
+
+def demo_target(name: str):
+    """The mesh of one demo target (a MakeHuman variant, possibly carried onto another topology)."""
+    from .assets import makehuman as mh
+    from .experiments.datasets import carry_topology
+
+    if name not in DEMO_TARGETS:
+        raise WorkbenchError(f"demo: unknown target {name!r}, expected one of {sorted(DEMO_TARGETS)}")
+    shape, topology = DEMO_TARGETS[name]
+    import dataclasses
+    variant = mh.load_body_mesh(mh.Shape.parse(shape))
+    mesh = variant if topology is None else carry_topology(mh.load_topology(topology), mh.load_body_mesh(None),
+                                                            variant)
+    return dataclasses.replace(mesh, name=name)
+
+
+def _render(out: Path, mesh, P, skeleton, J, frames, title: str) -> list:
+    from . import viz
+    viz.configure()
+    return viz.render_frames(mesh, P[frames], [out / f"frame_{f:03d}.png" for f in frames], skeleton=skeleton,
+                             frames_joints=J[frames], opacity=0.55, title=title,
+                             labels=[f"frame {f}" for f in frames])
+
+
 def _cmd_demo(args) -> int:
     import numpy as np
 
     from . import pose_mesh
     from .assets import makehuman
     from .skinning import joint_positions
+    from .stages.export import export_transfer
+    from .transfer import transfer
 
     out = Path(args.out)
     t0 = time.perf_counter()
     makehuman.asset_dir(fetch=True)
     t_fetch = time.perf_counter() - t0
-    res = _export_makehuman("default", "walk", None, out, fps=30.0)
+    res = _export_makehuman("default", "walk", None, out / "source", fps=30.0)
     c = res["character"]
+    frames = np.linspace(0, c.motion.n_frames - 1, args.frames).round().astype(int)
     t1 = time.perf_counter()
     P = pose_mesh(c)
     t_pose = time.perf_counter() - t1
-    J = joint_positions(c.skeleton, c.motion)
-    frames = np.linspace(0, c.motion.n_frames - 1, args.frames).round().astype(int)
-    t2 = time.perf_counter()
     pngs = []
     if args.frames > 0:
-        from . import viz
-        viz.configure()
-        pngs = viz.render_frames(c.mesh, P[frames], [out / f"frame_{f:03d}.png" for f in frames],
-                                 skeleton=c.skeleton, frames_joints=J[frames], opacity=0.55,
-                                 title="MakeHuman, default rig, walk", labels=[f"frame {f}" for f in frames])
-    t_png = time.perf_counter() - t2
-    report = {
-        "character": c.name, "vertices": c.mesh.n_vertices, "faces": c.mesh.n_faces,
-        "joints": c.skeleton.n_joints, "frames": c.motion.n_frames, "fps": c.motion.fps,
-        "max_influences": c.skin.max_influences,
-        "files": [str(p) for p in list(res["paths"].values()) + pngs],
-        "seconds": {"fetch_or_cache": round(t_fetch, 3), "load": round(res["seconds_load"], 3),
-                    "write": round(res["seconds_write"], 3), "pose_all_frames": round(t_pose, 3),
-                    "render_png": round(t_png, 3), "total": round(time.perf_counter() - t0, 3)},
-    }
+        pngs = _render(out / "source", c.mesh, P, c.skeleton, joint_positions(c.skeleton, c.motion), frames,
+                       "source: MakeHuman default rig, walk")
+    report = {"source": {"character": c.name, "vertices": c.mesh.n_vertices, "faces": c.mesh.n_faces,
+                         "joints": c.skeleton.n_joints, "frames": c.motion.n_frames, "fps": c.motion.fps,
+                         "max_influences": c.skin.max_influences,
+                         "files": [str(p) for p in list(res["paths"].values()) + pngs],
+                         "seconds": {"fetch_or_cache": round(t_fetch, 3), "load": round(res["seconds_load"], 3),
+                                     "write": round(res["seconds_write"], 3),
+                                     "pose_all_frames": round(t_pose, 3)}},
+              "targets": {}}
+    print(f"workbench demo: {c.name}: {c.mesh.n_vertices} vertices, {c.skeleton.n_joints} joints, "
+          f"walk of {c.motion.n_frames} frames")
+    for name in args.targets:
+        t2 = time.perf_counter()
+        target = demo_target(name)
+        r = transfer(c, target, landmarks="auto", cache=not args.no_cache)
+        t3 = time.perf_counter()
+        paths = export_transfer(r, out / name, overwrite=True)
+        Pt = pose_mesh(r.character)
+        files = [str(p) for p in paths.values()]
+        if args.frames > 0:
+            files += [str(p) for p in _render(out / name, r.character.mesh, Pt, r.skeleton,
+                                              joint_positions(r.skeleton, r.motion), frames,
+                                              f"{name}: transferred walk")]
+        rep = r.report()
+        rep["files"] = files
+        rep["seconds_export_and_render"] = round(time.perf_counter() - t3, 3)
+        rep["seconds_wall"] = round(time.perf_counter() - t2, 3)
+        report["targets"][name] = rep
+        print(f"  {name}: {target.n_vertices} vertices, transfer {rep['seconds_total']:.1f} s "
+              f"(correspondence {sum(v for k, v in rep['seconds'].items() if k in _CORR_STAGES):.1f} s), "
+              f"{len(files)} files in {out / name}")
+    report["seconds_total"] = round(time.perf_counter() - t0, 3)
     with atomic_write(out / "report.json") as fh:
         json.dump(report, fh, indent=2)
-    print(f"workbench demo: {c.name}: {c.mesh.n_vertices} vertices, {c.skeleton.n_joints} joints, "
-          f"walk of {c.motion.n_frames} frames posed in {t_pose:.2f} s")
-    for p in report["files"] + [str(out / "report.json")]:
+    print(f"  wrote {out / 'report.json'} ({report['seconds_total']:.0f} s in all)")
+    return 0
+
+
+_CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment", "fairing", "fitting",
+                "final model")
+
+
+def _cmd_transfer(args) -> int:
+    from .io import load_mesh, load_source
+    from .transfer import transfer
+
+    inputs = [p for p in (args.source, args.skeleton, args.motion, args.target, args.landmarks) if p]
+    for p in inputs:
+        if not Path(p).is_file():
+            raise WorkbenchError("no such file", path=p)
+    source = load_source(args.source, skeleton=args.skeleton, motion=args.motion)
+    target = load_mesh(args.target)
+    if not target.name:
+        import dataclasses
+        target = dataclasses.replace(target, name=Path(args.target).stem)
+    landmarks = "auto" if args.auto_landmarks else args.landmarks
+    params = {"method": args.skin_method, "max_influences": args.max_influences, "mode": args.orientation}
+    t0 = time.perf_counter()
+    r = transfer(source, target, landmarks=landmarks, cache=not args.no_cache, **params)
+    paths = r.save(args.out, overwrite=args.overwrite, inputs=inputs)
+    rep = r.report()
+    print(f"{source.name} -> {target.name}: {target.n_vertices} vertices, {r.skeleton.n_joints} joints, "
+          f"{rep['frames']} frames in {time.perf_counter() - t0:.1f} s")
+    print(r.timings[["stage", "seconds", "cached"]].to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    for p in paths.values():
         print(f"  wrote {p}")
     return 0
 
@@ -134,10 +215,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log what is done")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="the MakeHuman character walking: Collada, BVH, OBJ and PNG frames")
+    demo = sub.add_parser("demo", help="the MakeHuman walk transferred onto three bodies: Collada, BVH, OBJ, "
+                                       "PNG frames and a report")
     demo.add_argument("--out", default="reports/demo", help="output folder (default: reports/demo)")
-    demo.add_argument("--frames", type=int, default=4, help="number of PNG frames to render (default 4)")
+    demo.add_argument("--frames", type=int, default=4, help="number of PNG frames to render per character (default 4)")
+    demo.add_argument("--targets", nargs="*", default=list(DEMO_TARGETS), choices=list(DEMO_TARGETS),
+                      help="the targets (default: all three)")
+    demo.add_argument("--no-cache", action="store_true", help="recompute every stage")
     demo.set_defaults(func=_cmd_demo)
+
+    tr = sub.add_parser("transfer", help="give a target mesh a source character's skeleton, skin and motion")
+    tr.add_argument("--source", required=True, help="the rigged source: a skinned Collada file (.dae)")
+    tr.add_argument("--skeleton", default=None, help="a BVH with the source's hierarchy and motion (optional)")
+    tr.add_argument("--motion", default=None, help="a BVH motion of the source skeleton (optional)")
+    tr.add_argument("--target", required=True, help="the target mesh (.obj or .dae)")
+    lm = tr.add_mutually_exclusive_group(required=True)
+    lm.add_argument("--landmarks", default=None, help="landmark pairs (JSON)")
+    lm.add_argument("--auto-landmarks", action="store_true", help="find landmarks automatically")
+    tr.add_argument("--out", required=True, help="output folder (built aside, moved into place when complete)")
+    tr.add_argument("--overwrite", action="store_true", help="replace an existing non-empty output folder")
+    tr.add_argument("--skin-method", default="thesis", choices=["thesis", "inpainting", "closest"])
+    tr.add_argument("--orientation", default="fit", choices=["fit", "none"])
+    tr.add_argument("--max-influences", type=int, default=4)
+    tr.add_argument("--no-cache", action="store_true", help="recompute every stage")
+    tr.set_defaults(func=_cmd_transfer)
 
     assets = sub.add_parser("assets", help="MakeHuman assets: fetch, export")
     asub = assets.add_subparsers(dest="assets_command", required=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..errors import WorkbenchError
 from ..model import Character, Mesh
 
-__all__ = ["load_mesh", "save_character"]
+__all__ = ["load_mesh", "save_character", "load_source"]
 
 
 def load_mesh(path: str | os.PathLike) -> Mesh:
@@ -61,3 +61,101 @@ def save_character(character: Character, outdir: str | os.PathLike, *, stem: str
         paths["bvh"] = outdir / f"{stem}.bvh"
         write_bvh(paths["bvh"], skeleton, motion)
     return paths
+
+
+def _name_key(name: str) -> str:
+    import re
+    return re.sub(r"[^0-9A-Za-z.\-]", "_", name)
+
+
+def _match_names(wanted, available) -> list:
+    """Index in `available` of every name of `wanted` (exact, else Collada-sanitised); None if absent."""
+    exact = {n: i for i, n in enumerate(available)}
+    loose = {_name_key(n): i for i, n in enumerate(available)}
+    return [exact.get(n, loose.get(_name_key(n))) for n in wanted]
+
+
+def load_source(path: str | os.PathLike, *, skeleton: str | os.PathLike | None = None,
+                motion: str | os.PathLike | None = None) -> Character:
+    """A rigged source character from files: Collada skin (+ BVH skeleton) (+ BVH motion).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        A skinned Collada file: mesh, joints, weights (and maybe an animation).
+    skeleton : str or PathLike, keyword-only, optional
+        A BVH giving the hierarchy, offsets and motion; its joints are matched
+        to the Collada skin's by name (exactly, or with Collada's sanitising of
+        characters such as ``:``), its rest pose must be the skin's bind pose
+        (to 1e-3 of the model's size), and every weighted joint must be in it.
+    motion : str or PathLike, keyword-only, optional
+        A BVH motion of the same skeleton (joints matched by name; its offsets
+        are replaced by the source's, its rotations taken as local rotations).
+
+    Returns
+    -------
+    Character
+        In its bind pose (see :func:`workbench.skinning.bind_pose_character`).
+
+    Raises
+    ------
+    WorkbenchError
+        Naming the file and the joints that do not match.
+    """
+    import dataclasses
+
+    import numpy as np
+    import scipy.sparse as sp
+
+    from ..model import Skin
+    from ..skinning import bind_pose_character, joint_positions, rest_inverse_bind
+    from .bvh import read_bvh
+    from .collada import read_collada
+
+    path = Path(path)
+    c = bind_pose_character(read_collada(path))
+    if skeleton is not None:
+        skeleton = Path(skeleton)
+        sk, mo = read_bvh(skeleton)
+        idx = _match_names(sk.names, c.skeleton.names)
+        W = c.skin.weights.tocsc()
+        weighted = {c.skeleton.names[j] for j in range(W.shape[1]) if W.indptr[j + 1] > W.indptr[j]}
+        missing = sorted(weighted - {c.skeleton.names[i] for i in idx if i is not None})
+        if missing:
+            raise WorkbenchError(f"the BVH skeleton has no joint for the weighted Collada joints {missing[:5]}"
+                                 f"{' ...' if len(missing) > 5 else ''} ({len(missing)} missing)", path=skeleton)
+        P_bvh = joint_positions(sk)
+        P_bind = np.linalg.inv(c.skin.inverse_bind)[:, :3, 3]
+        size = float(np.ptp(c.mesh.V, axis=0).max()) or 1.0
+        for b, i in enumerate(idx):
+            if i is not None and np.linalg.norm(P_bvh[b] - P_bind[i]) > 1e-3 * size:
+                raise WorkbenchError(f"joint {sk.names[b]!r}: the BVH rest pose puts it "
+                                     f"{np.linalg.norm(P_bvh[b] - P_bind[i]):.4g} units from its bind position in "
+                                     f"{path.name}; the skeleton must rest in the skin's bind pose", path=skeleton)
+        cols = np.zeros((W.shape[0], sk.n_joints))
+        Wd = W.toarray()
+        for b, i in enumerate(idx):
+            if i is not None:
+                cols[:, b] = Wd[:, i]
+        skin = Skin(sp.csr_matrix(cols), rest_inverse_bind(sk), max_influences=c.skin.max_influences)
+        c = Character(c.mesh, sk, skin, motion=mo, name=c.name)
+    if motion is not None:
+        motion = Path(motion)
+        sk_m, mo = read_bvh(motion)
+        idx = _match_names(c.skeleton.names, sk_m.names)
+        missing = [n for n, i in zip(c.skeleton.names, idx) if i is None]
+        if missing:
+            raise WorkbenchError(f"the motion has no joint named {missing[0]!r} ({len(missing)} of the source's "
+                                 f"{c.skeleton.n_joints} joints are missing)", path=motion)
+        idx = np.array(idx)
+        for j, p in enumerate(c.skeleton.parents):
+            if p >= 0 and sk_m.parents[idx[j]] != idx[p]:
+                raise WorkbenchError(f"joint {c.skeleton.names[j]!r}: its parent in the motion differs from the "
+                                     "source skeleton's", path=motion)
+        R = mo.rotations[:, idx]
+        R = np.einsum("jba,fjbc->fjac", c.skeleton.rest_rotations, R)    # BVH rests world-aligned
+        T = np.array(mo.translations[:, idx])
+        has_pos = np.array([any(ch.endswith("position") for ch in sk_m.channels[i]) for i in idx])
+        T[:, ~has_pos] = c.skeleton.offsets[~has_pos]
+        c = c.with_motion(dataclasses.replace(mo, rotations=R, translations=T, name=motion.stem))
+    return c

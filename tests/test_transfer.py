@@ -1,0 +1,104 @@
+"""workbench.transfer: the whole chain on the synthetic tube (fast) and the saved folder."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from workbench import WorkbenchError
+from workbench.assets.synthetic import synthetic_character
+from workbench.io.bvh import read_bvh
+from workbench.io.collada import read_collada
+from workbench.io.obj import read_obj
+from workbench.model import Landmarks, SurfacePoint
+from workbench.skinning import joint_positions, pose_mesh
+from workbench.transfer import transfer
+
+
+def _moved(seed=0):
+    src = synthetic_character()
+    rng = np.random.default_rng(seed)
+    R = Rotation.from_euler("yxz", rng.uniform(-40, 40, 3), degrees=True).as_matrix()
+    s, t = 1.3, np.array([0.5, -0.2, 2.0])
+    tgt = src.mesh.with_vertices(s * src.mesh.V @ R.T + t)
+    idx = rng.choice(src.mesh.n_vertices, 50, replace=False)
+    lm = Landmarks([SurfacePoint.at_vertex(src.mesh, int(i)) for i in idx],
+                   [SurfacePoint.at_vertex(tgt, int(i)) for i in idx])
+    return src, tgt, lm, s, R, t
+
+
+def test_similar_target_gets_the_moved_rig_and_the_same_motion(tmp_path):
+    src, tgt, lm, s, R, t = _moved()
+    r = transfer(src, tgt, lm, cache=tmp_path)
+    size = np.ptp(tgt.V, axis=0).max()
+    assert np.abs(r.new_source.V - tgt.V).max() < 1e-3 * size
+    J = joint_positions(r.skeleton)
+    assert np.abs(J - (s * joint_positions(src.skeleton) @ R.T + t)).max() < 2e-3 * size
+    assert np.allclose(r.orientation.corrections, R, atol=2e-3)
+    assert r.root_scale == pytest.approx(s, rel=2e-3)
+    # weights: same topology, so each vertex keeps its own (limited to 4)
+    assert np.abs(r.skin.dense() - src.skin.limited(4).dense()).max() < 1e-3
+    P_src, P_tgt = pose_mesh(src), pose_mesh(r.character)
+    assert np.abs(P_tgt - (s * P_src @ R.T + t)).max() < 5e-3 * size
+    assert set(r.timings.stage) >= {"alignment", "fitting", "joints", "orientation", "motion", "skin"}
+
+
+def test_result_is_cached_and_inputs_untouched(tmp_path):
+    src, tgt, lm, *_ = _moved(1)
+    V0, W0 = src.mesh.V.copy(), src.skin.dense().copy()
+    transfer(src, tgt, lm, cache=tmp_path)
+    r2 = transfer(src, tgt, lm, cache=tmp_path)
+    assert r2.timings.set_index("stage").loc[["joints", "orientation", "skin", "fitting"], "cached"].all()
+    assert np.array_equal(src.mesh.V, V0) and np.array_equal(src.skin.dense(), W0)
+
+
+def test_skin_methods_and_params_are_routed(tmp_path):
+    src, tgt, lm, *_ = _moved(2)
+    r = transfer(src, tgt, lm, cache=tmp_path, method="inpainting", mode="none", max_influences=2, w2=1e-3)
+    assert r.skin.max_influences == 2 and r.skin.influences().max() <= 2
+    assert np.allclose(r.orientation.corrections, np.eye(3))
+    assert r.skin_transfer.matched is not None and r.skin_transfer.matched.all()
+    with pytest.raises(WorkbenchError, match="unknown parameter"):
+        transfer(src, tgt, lm, cache=False, nonsense=1)
+
+
+def test_bad_inputs(tmp_path):
+    src, tgt, lm, *_ = _moved(3)
+    with pytest.raises(WorkbenchError, match="Character"):
+        transfer(src.mesh, tgt, lm, cache=False)
+    with pytest.raises(WorkbenchError, match="Mesh"):
+        transfer(src, "target.obj", lm, cache=False)
+    with pytest.raises(WorkbenchError, match="method"):
+        transfer(src, tgt, lm, cache=False, method="nearest")
+
+
+def test_save_writes_a_complete_folder_atomically(tmp_path):
+    src, tgt, lm, *_ = _moved(4)
+    r = transfer(src, tgt, lm, cache=tmp_path / "cache")
+    out = tmp_path / "out"
+    paths = r.save(out)
+    assert {p.name for p in out.iterdir()} == {"character.dae", "character.bvh", "character.obj",
+                                                "new_source.obj", "landmarks.json", "report.json"}
+    c = read_collada(paths["dae"])
+    assert c.mesh.n_vertices == tgt.n_vertices and c.skeleton.n_joints == src.skeleton.n_joints
+    assert c.motion.n_frames == src.motion.n_frames
+    assert np.abs(pose_mesh(c) - pose_mesh(r.character)).max() < 1e-6 * np.ptp(tgt.V)
+    sk, mo = read_bvh(paths["bvh"])
+    joints = [n for n, e in zip(r.skeleton.names, r.skeleton.end_sites) if not e]
+    assert [n for n, e in zip(sk.names, sk.end_sites) if not e] == joints and mo.n_frames == src.motion.n_frames
+    assert np.allclose(joint_positions(sk, mo), joint_positions(r.skeleton, r.motion), atol=1e-4)
+    assert read_obj(paths["new_source"]).n_vertices == src.mesh.n_vertices
+    rep = json.loads(paths["report"].read_text())
+    assert rep["target_vertices"] == tgt.n_vertices and rep["joints"] == 5 and "fitting" in rep["seconds"]
+    # a second save into the non-empty folder is refused, then allowed with overwrite
+    with pytest.raises(WorkbenchError, match="not empty"):
+        r.save(out)
+    r.save(out, overwrite=True)
+    # an input inside the folder is never overwritten
+    inp = out / "character.obj"
+    before = inp.read_bytes()
+    with pytest.raises(WorkbenchError, match="holds an input"):
+        r.save(out, overwrite=True, inputs=[inp])
+    assert inp.read_bytes() == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
