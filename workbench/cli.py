@@ -10,6 +10,8 @@
                                    write DIR/character.{dae,bvh,obj} for other tools
 ``workbench experiments correspondence [--out reports] [--methods ...] [--landmarks truth auto]``
                                    the correspondence benchmark: tables and plots in reports/
+``workbench experiments transfer [--out reports] [--skin ...] [--orientation fit none]``
+                                   skeleton, skin and motion against the variants' true rigs
 ``workbench experiments solvers [--sizes ...]``
                                    factorisations and L-BFGS vs the direct solve, per size
 """
@@ -198,6 +200,20 @@ def _cmd_experiments(args) -> int:
     return 0
 
 
+def _cmd_transfer_benchmark(args) -> int:
+    from .experiments import transfer as bench
+
+    df, summary = bench.run_benchmark(out=args.out, shapes=tuple(args.shapes) if args.shapes else None,
+                                      remeshes=tuple(args.remesh), correspondences=tuple(args.correspondence),
+                                      skin_methods=tuple(args.skin), orientations=tuple(args.orientation),
+                                      rig=args.rig, n_landmarks=args.n_landmarks, seed=args.seed)
+    cols = ["joint_mean_cm", "joint_max_cm", "weight_l1", "recall", "deform_mean_cm", "deform_max_cm",
+            "seconds_skeleton_and_skin"]
+    print(summary[cols].to_string(float_format=lambda v: f"{v:.3g}"))
+    print(f"wrote {args.out}/transfer.csv and {args.out}/transfer.md")
+    return 0
+
+
 def _cmd_solvers(args) -> int:
     from .experiments import solvers as bench
 
@@ -269,6 +285,18 @@ def build_parser() -> argparse.ArgumentParser:
     corr.add_argument("--n-landmarks", type=int, default=60)
     corr.add_argument("--seed", type=int, default=0)
     corr.set_defaults(func=_cmd_experiments)
+    from .experiments.transfer import ORIENTATIONS, SKIN_METHODS
+    trb = esub.add_parser("transfer", help="skeleton, skin and motion against the variants' true rigs")
+    trb.add_argument("--out", default="reports")
+    trb.add_argument("--shapes", nargs="+", default=None, help="target shapes (default: the benchmark's three)")
+    trb.add_argument("--remesh", nargs="+", default=["decimate", "topology"], choices=["decimate", "topology", "none"])
+    trb.add_argument("--correspondence", nargs="+", default=["ours", "exact"], choices=["ours", "exact"])
+    trb.add_argument("--skin", nargs="+", default=list(SKIN_METHODS), choices=list(SKIN_METHODS))
+    trb.add_argument("--orientation", nargs="+", default=list(ORIENTATIONS), choices=list(ORIENTATIONS))
+    trb.add_argument("--rig", default="default")
+    trb.add_argument("--n-landmarks", type=int, default=60)
+    trb.add_argument("--seed", type=int, default=0)
+    trb.set_defaults(func=_cmd_transfer_benchmark)
     sol = esub.add_parser("solvers", help="factorisations, and L-BFGS against the direct solve, per size")
     sol.add_argument("--out", default="reports")
     sol.add_argument("--sizes", nargs="+", type=int, default=[5000, 13380, 53514])

@@ -144,7 +144,30 @@ class TransferPipeline:
         elif correspondence.new_source.n_vertices != source.mesh.n_vertices:
             raise WorkbenchError("transfer: the given correspondence is for another source")
         rows = [dict(r) for r in correspondence.timings.to_dict("records")]
-        new_source = correspondence.new_source
+        rig = self.rig(source, target, correspondence.new_source)
+        rows += rig.pop("rows")
+        timings = pd.DataFrame(rows)
+        timings["source_vertices"] = source.mesh.n_vertices
+        timings["target_vertices"] = target.n_vertices
+        return TransferResult(new_source=correspondence.new_source, source=source, correspondence=correspondence,
+                              timings=timings, **rig)
+
+    def rig(self, source: Character, target: Mesh, new_source: Mesh, *, frame_rotation=None) -> dict:
+        """The transfer stages alone, from a given new source (e.g. a known correspondence).
+
+        `frame_rotation` turns the motion's root translation (default: the
+        skeletons' heading rotation, :func:`workbench.stages.retarget.heading_rotation`).
+
+        Returns
+        -------
+        dict
+            ``skeleton``, ``skin``, ``motion``, ``character``, ``joints``, ``orientation``,
+            ``skin_transfer``, ``root_scale`` and ``rows`` (the timing rows).
+        """
+        if new_source.n_vertices != source.mesh.n_vertices:
+            raise WorkbenchError(f"transfer: the new source has {new_source.n_vertices} vertices, "
+                                 f"the source {source.mesh.n_vertices}")
+        rows = []
         W = source.skin.weights
 
         def timed(stage, label, *inputs):
@@ -161,8 +184,8 @@ class TransferPipeline:
         scale = root_scale(source.skeleton, skeleton)
         moved = None
         if source.motion is not None:
-            moved = retarget_motion(source.skeleton, source.motion, skeleton,
-                                    frame_rotation=correspondence.alignment.transform.R, scale=scale)
+            moved = retarget_motion(source.skeleton, source.motion, skeleton, frame_rotation=frame_rotation,
+                                    scale=scale)
         rows.append({"stage": "motion", "seconds": time.perf_counter() - t0, "cached": False})
         sr = timed(self.skin, "skin", new_source, W, target)
         t0 = time.perf_counter()
@@ -170,12 +193,8 @@ class TransferPipeline:
         character = Character(target, skeleton, skin, motion=moved,
                               name=f"{source.name or 'source'}->{target.name or 'target'}")
         rows.append({"stage": "assemble", "seconds": time.perf_counter() - t0, "cached": False})
-        timings = pd.DataFrame(rows)
-        timings["source_vertices"] = source.mesh.n_vertices
-        timings["target_vertices"] = target.n_vertices
-        return TransferResult(new_source=new_source, skeleton=skeleton, skin=skin, motion=moved,
-                              character=character, source=source, correspondence=correspondence, joints=jr,
-                              orientation=orr, skin_transfer=sr, root_scale=scale, timings=timings)
+        return {"skeleton": skeleton, "skin": skin, "motion": moved, "character": character, "joints": jr,
+                "orientation": orr, "skin_transfer": sr, "root_scale": scale, "rows": rows}
 
 
 def transfer(source: Character, target: Mesh, landmarks="auto", *, motion: Motion | None = None,

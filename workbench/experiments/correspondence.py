@@ -145,12 +145,8 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
 def _markdown(df: pd.DataFrame) -> str:
     cols = ["pair", "landmarks", "method", "target_vertices", "seconds", "mean_%", "p95_%", "max_%",
             "heldout_%", "flipped", "lr_swap_%", "peak_MiB"]
-    d = df[[c for c in cols if c in df.columns]].copy()
-    for c in d.columns:
-        if d[c].dtype.kind == "f":
-            d[c] = d[c].map(lambda v: f"{v:.3g}")
-    head = "| " + " | ".join(d.columns) + " |\n|" + "---|" * len(d.columns) + "\n"
-    return head + "".join("| " + " | ".join(str(v) for v in row) + " |\n" for row in d.itertuples(index=False))
+    from .tables import markdown_table
+    return markdown_table(df, cols)
 
 
 def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_modes=("truth", "auto"),

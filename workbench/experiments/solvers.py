@@ -194,6 +194,5 @@ def run_benchmark(*, out: str | Path = "reports", sizes=(5000, 13380, 53514)) ->
 
 
 def _markdown(df) -> str:
-    cells = df.astype(object).map(lambda v: f"{v:.4g}" if isinstance(v, float) else str(v))
-    head = "| " + " | ".join(map(str, df.columns)) + " |\n|" + "---|" * len(df.columns) + "\n"
-    return head + "".join("| " + " | ".join(row) + " |\n" for row in cells.itertuples(index=False))
+    from .tables import markdown_table
+    return markdown_table(df, digits=4)

@@ -7,8 +7,8 @@ corrected axes, and the target limb's motion is the source's conjugated by
 ``C_j``. Translations are changes from the rest pose, scaled by the
 leg-length ratio: ``t_t = o_t + s (t_s - o_s)`` in the parent's frame (``o``
 the rest offsets); for a root, whose frame is the world, the change is also
-turned by the source-to-target frame rotation (the alignment's ``R``), so a
-character turned by the alignment walks along its own forward axis.
+turned by the source-to-target heading rotation (:func:`heading_rotation`),
+so a target facing another way walks along its own forward axis.
 
 The scale ``s`` is the ratio of leg lengths (hip -> knee -> ankle, the mean
 of both sides) of the target and source skeletons when the joints can be
@@ -26,7 +26,7 @@ from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
 from ..skinning import joint_positions
 
-__all__ = ["leg_length", "root_scale", "retarget_motion"]
+__all__ = ["leg_length", "root_scale", "heading_rotation", "retarget_motion"]
 
 
 def leg_length(skeleton: Skeleton) -> float:
@@ -60,6 +60,51 @@ def leg_length(skeleton: Skeleton) -> float:
     return total
 
 
+def heading_rotation(source_joints: np.ndarray, target_joints: np.ndarray, *, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """The rotation about `up` that best turns the source skeleton onto the target's.
+
+    The rotation of the joints' best rigid fit (Kabsch) is reduced to its
+    turn about the vertical: bodies of other proportions in the same pose tilt
+    the full fit by a fraction of a degree (0.6 deg for MakeHuman's default ->
+    tall heavy man), which turns a 3 m walk 3 cm off course, while a target
+    facing another way is a turn about the vertical.
+
+    Parameters
+    ----------
+    source_joints, target_joints : (J, 3) float64
+        Rest joint positions.
+    up : (3,) float, keyword-only
+        The vertical (+y, the workbench's convention).
+
+    Returns
+    -------
+    (3, 3) float64
+        A rotation about `up`.
+
+    Examples
+    --------
+    >>> from scipy.spatial.transform import Rotation
+    >>> P = np.random.default_rng(0).normal(size=(8, 3))
+    >>> R = Rotation.from_euler("y", 40, degrees=True).as_matrix()
+    >>> np.allclose(heading_rotation(P, P @ R.T), R)
+    True
+    """
+    from scipy.spatial.transform import Rotation
+
+    from .joints import kabsch
+
+    u = np.asarray(up, dtype=np.float64)
+    u = u / np.linalg.norm(u)
+    R = kabsch(np.asarray(source_joints, dtype=np.float64), np.asarray(target_joints, dtype=np.float64))
+    # the turn about u closest to R: maximise trace(R_u(a)^T R) over a
+    A = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+    P = np.outer(u, u)
+    c = np.trace(R) - np.trace(P @ R)          # coefficient of cos a in trace(R_u(a)^T R)
+    s = -np.trace(A @ R)                          # coefficient of sin a
+    a = np.arctan2(s, c)
+    return Rotation.from_rotvec(a * u).as_matrix()
+
+
 def root_scale(source: Skeleton, target: Skeleton) -> float:
     """The translation scale ``leg_length(target) / leg_length(source)``."""
     return leg_length(target) / leg_length(source)
@@ -78,7 +123,8 @@ def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame
     target : Skeleton
         The transferred skeleton (same joints, in the same order).
     frame_rotation : (3, 3) float64, keyword-only, optional
-        Rotation from the source's world frame to the target's (identity by default).
+        Rotation from the source's world frame to the target's; by default the
+        :func:`heading_rotation` of the two skeletons' rest joints.
     scale : float, keyword-only, optional
         Translation scale; :func:`root_scale` by default.
 
@@ -103,7 +149,8 @@ def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame
     s = root_scale(source, target) if scale is None else float(scale)
     if not np.isfinite(s) or s <= 0:
         raise WorkbenchError(f"retarget: expected a positive finite scale, got {s}")
-    Q = np.eye(3) if frame_rotation is None else np.asarray(frame_rotation, dtype=np.float64)
+    Q = heading_rotation(joint_positions(source), joint_positions(target)) if frame_rotation is None \
+        else np.asarray(frame_rotation, dtype=np.float64)
     if Q.shape != (3, 3) or not np.allclose(Q @ Q.T, np.eye(3), atol=1e-6):
         raise WorkbenchError("retarget: frame_rotation must be a (3, 3) rotation")
     d = motion.translations - source.offsets[None]          # (F, J, 3) changes from the rest pose

@@ -1,0 +1,231 @@
+"""The transfer benchmark: skeleton, skin and motion against the MakeHuman variants' true rigs.
+
+Source: MakeHuman's default character with a rig and a generated walk.
+Targets: the correspondence benchmark's shape variants, decimated or carried
+onto another topology (:func:`workbench.experiments.datasets.correspondence_pair`,
+not moved, so the variants' true rigs apply as they are). For each pair the
+correspondence is ours (60 true landmarks, as in the correspondence benchmark)
+or the exact one (the variant's own vertices), and every combination of skin
+method and orientation mode is run. Measured against the truth:
+
+- joints: distance of each transferred joint to the variant's rig joint
+  (placed by MakeHuman's own strategy on the variant), cm and % of height;
+- bones: angle between transferred and true bone directions (parent -> joint);
+  and the angle of the orientation correction (the true rest frames are the
+  source's, so any correction is an error on these targets);
+- weights: mean per-vertex L1 against the true weights at the target's
+  vertices (the variant's weights at each target vertex's surface point on
+  the variant, limited to the same number of influences), influence-set
+  precision and recall;
+- deformation: every frame of the walk, the target posed with the transferred
+  rig against the variant posed with its true rig (the same walk, retargeted
+  to the true skeleton), at each target vertex's surface point; mean and max, cm.
+
+The baseline "closest" weights are Blender's Nearest Face Interpolated data
+transfer: each target vertex takes the weights interpolated at its closest
+point on the (similarity-aligned) source, with our skeleton.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import scipy.sparse as sp
+
+from .._files import atomic_write
+from .tables import markdown_table
+from ..errors import WorkbenchError
+
+__all__ = ["SKIN_METHODS", "ORIENTATIONS", "run_pair", "run_benchmark", "weight_errors", "bone_angles"]
+
+SKIN_METHODS = ("thesis", "thesis-nofilter", "inpainting", "closest")
+ORIENTATIONS = ("fit", "none")
+_UNITS_CM = 10.0          # MakeHuman is in decimetres
+
+
+def weight_errors(W, T) -> dict:
+    """Mean per-vertex L1 and influence-set precision/recall of weights `W` against truth `T`, both ``(m, J)``."""
+    W, T = sp.csr_matrix(W), sp.csr_matrix(T)
+    if W.shape != T.shape:
+        raise WorkbenchError(f"weight errors: shapes differ, {W.shape} vs {T.shape}")
+    l1 = np.asarray(abs(W - T).sum(axis=1)).ravel()
+    Wb, Tb = (W > 0).astype(np.float64), (T > 0).astype(np.float64)
+    both = np.asarray(Wb.multiply(Tb).sum(axis=1)).ravel()
+    nw, nt = np.asarray(Wb.sum(axis=1)).ravel(), np.asarray(Tb.sum(axis=1)).ravel()
+    return {"weight_l1": float(l1.mean()), "weight_l1_max": float(l1.max()),
+            "precision": float(np.mean(both / np.maximum(nw, 1))), "recall": float(np.mean(both / np.maximum(nt, 1)))}
+
+
+def bone_angles(P: np.ndarray, T: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """``(B,) float64``: degrees between bones ``parent -> joint`` of joint sets `P` and `T` ``(J, 3)`` (non-zero bones)."""
+    out = []
+    for j, p in enumerate(parents):
+        if p < 0:
+            continue
+        a, b = P[j] - P[p], T[j] - T[p]
+        na, nb = np.linalg.norm(a), np.linalg.norm(b)
+        if na > 1e-9 and nb > 1e-9:
+            out.append(np.degrees(np.arccos(np.clip(a @ b / (na * nb), -1, 1))))
+    return np.asarray(out)
+
+
+def _truth(pair, rig_name: str, shape: str, source_character, walk):
+    """The variant's true rig, each target vertex's surface point on the variant, true weights and poses."""
+    from ..assets import makehuman as mh
+    from ..geometry.closest import ClosestPointQuery
+    from ..skinning import forward_kinematics, joint_positions, linear_blend_skinning
+    from ..stages.retarget import retarget_motion
+    from ..stages.skin import barycentric_matrix
+
+    from .datasets import TARGET_SHAPES
+
+    spec = TARGET_SHAPES.get(shape, shape)
+    rig = mh.load_rig(rig_name, shape=mh.Shape.parse(spec))
+    variant = mh.load_body_mesh(mh.Shape.parse(spec))
+    cp = ClosestPointQuery(variant.V, variant.F).query(pair.target.V)
+    B = barycentric_matrix(cp.faces, cp.barycentric, variant.F, variant.n_vertices)      # (m, n)
+    true_motion = retarget_motion(source_character.skeleton, walk, rig.skeleton)
+    P = linear_blend_skinning(variant.V, rig.skin, forward_kinematics(rig.skeleton, true_motion))
+    P_t = np.stack([B @ P[f] for f in range(len(P))])
+    return {"joints": joint_positions(rig.skeleton), "weights": B @ rig.skin.weights, "poses": P_t,
+            "rig": rig, "variant": variant}
+
+
+def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours", "exact"),
+             skin_methods=SKIN_METHODS, orientations=ORIENTATIONS, n_landmarks: int = 60, seed: int = 0,
+             cache=True, max_influences: int = 4) -> list[dict]:
+    """Every combination for one pair; one row each (see the module notes for the columns)."""
+    from ..assets import makehuman as mh
+    from ..assets.motions import generate_motion
+    from ..pipeline import Pipeline
+    from ..skinning import joint_positions, pose_mesh
+    from ..stages.alignment import Alignment
+    from ..stages.skin import closest_point_weights, limit_influences
+    from ..transfer import TransferPipeline
+    from .correspondence import truth_landmarks
+
+    source = mh.load_character(rig, shape=mh.Shape())
+    walk = generate_motion(source.skeleton, "walk")
+    source = source.with_motion(walk)
+    truth = _truth(pair, rig, shape, source, walk)
+    T_w = limit_influences(truth["weights"], max_influences)
+    height = pair.height
+    rows = []
+    lm, _ = truth_landmarks(pair, n_landmarks, seed=seed)
+    aligned = Alignment(cache=cache).run(source.mesh, pair.target, lm).aligned      # for the baseline
+    for corr in correspondences:
+        t0 = time.perf_counter()
+        if corr == "ours":
+            new_source = Pipeline(cache=cache).run(source.mesh, pair.target, lm).new_source
+        elif corr == "exact":
+            new_source = source.mesh.with_vertices(truth["variant"].V)
+        else:
+            raise WorkbenchError(f"transfer benchmark: unknown correspondence {corr!r}")
+        t_corr = time.perf_counter() - t0
+        for method in skin_methods:
+            for mode in orientations:
+                skin_params = {"method": "thesis", "filtering": method != "thesis-nofilter"} \
+                    if method.startswith("thesis") else {"method": "inpainting" if method == "inpainting" else "thesis"}
+                tp = TransferPipeline(cache=cache, mode=mode, max_influences=max_influences, skin=skin_params)
+                t1 = time.perf_counter()
+                res = tp.rig(source, pair.target, new_source)
+                seconds = {r["stage"]: r["seconds"] for r in res["rows"]}
+                character = res["character"]
+                if method == "closest":       # Blender's Nearest Face Interpolated, on the aligned source
+                    t2 = time.perf_counter()
+                    Wc = closest_point_weights(aligned, source.skin.weights, pair.target,
+                                               max_influences=max_influences)
+                    seconds["skin"] = time.perf_counter() - t2
+                    character = dataclasses.replace(character, skin=dataclasses.replace(character.skin, weights=Wc))
+                t_rig = time.perf_counter() - t1
+                J = joint_positions(res["skeleton"])
+                je = np.linalg.norm(J - truth["joints"], axis=1)
+                ba = bone_angles(J, truth["joints"], source.skeleton.parents)
+                we = weight_errors(character.skin.weights, T_w)
+                P = pose_mesh(character)
+                de = np.linalg.norm(P - truth["poses"], axis=2)
+                rows.append({
+                    "pair": pair.name, "correspondence": corr, "skin": method, "orientation": mode,
+                    "source_vertices": source.mesh.n_vertices, "target_vertices": pair.target.n_vertices,
+                    "joints": source.skeleton.n_joints, "frames": walk.n_frames,
+                    "joint_mean_cm": je.mean() * _UNITS_CM, "joint_median_cm": np.median(je) * _UNITS_CM,
+                    "joint_max_cm": je.max() * _UNITS_CM, "joint_mean_%": 100 * je.mean() / height,
+                    "joint_max_%": 100 * je.max() / height,
+                    "bone_angle_mean_deg": float(ba.mean()), "bone_angle_max_deg": float(ba.max()),
+                    "correction_mean_deg": float(res["orientation"].angles.mean()),
+                    **we,
+                    "deform_mean_cm": de.mean() * _UNITS_CM, "deform_max_cm": de.max() * _UNITS_CM,
+                    "deform_rest_mean_cm": de[0].mean() * _UNITS_CM if walk.n_frames else np.nan,
+                    "seconds_correspondence": t_corr,
+                    "seconds_joints": seconds.get("joints", 0.0), "seconds_orientation": seconds.get("orientation", 0.0),
+                    "seconds_motion": seconds.get("motion", 0.0), "seconds_skin": seconds.get("skin", 0.0),
+                    "seconds_skeleton_and_skin": sum(seconds.get(k, 0.0) for k in ("joints", "orientation", "motion",
+                                                                                     "skin", "assemble")),
+                    "seconds_rig_wall": t_rig,
+                })
+    return rows
+
+
+def _markdown(df: pd.DataFrame, summary: pd.DataFrame, machine: str) -> str:
+    cols = ["joint_mean_cm", "joint_max_cm", "bone_angle_mean_deg", "correction_mean_deg", "weight_l1",
+            "precision", "recall", "deform_mean_cm", "deform_max_cm", "seconds_skeleton_and_skin"]
+    lines = ["# Transfer benchmark", "",
+             "Source: MakeHuman default character (13380 vertices), `default` rig, generated walk. "
+             "Targets: shape variants decimated to 40 % of the faces or carried onto the `notoes` topology, "
+             "not moved. Truth: each variant's own rig (MakeHuman's placement on the variant, the artists' "
+             "weights), posed with the same walk. Medians over the pairs; units cm (MakeHuman: dm x 10).",
+             "", f"Machine: {machine}", "",
+             "Targets of the issue: joint error <= 1 cm mean, weight L1 <= 0.1, deformation <= 1 cm mean over "
+             "the walk, skeleton + skin <= 2 s for 13380 -> ~5000 vertices.", "",
+             "## Medians over pairs", "",
+             markdown_table(summary, index=True), "",
+             "## Every pair", "",
+             markdown_table(df, ["pair", "correspondence", "skin", "orientation"] + cols),
+             ""]
+    return "\n".join(lines)
+
+
+def _machine() -> str:
+    import os
+    import platform
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def run_benchmark(*, out: str | Path = "reports", shapes=None, remeshes=("decimate", "topology"),
+                  correspondences=("ours", "exact"), skin_methods=SKIN_METHODS, orientations=ORIENTATIONS,
+                  rig: str = "default", n_landmarks: int = 60, seed: int = 0, cache=True,
+                  progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Run the benchmark and write ``transfer.csv`` and ``transfer.md`` into `out`.
+
+    Returns
+    -------
+    (pandas.DataFrame, pandas.DataFrame)
+        One row per (pair, correspondence, skin method, orientation); and the medians over pairs.
+    """
+    from tqdm import tqdm
+
+    from .datasets import TARGET_SHAPES, correspondence_pair
+
+    shapes = tuple(TARGET_SHAPES) if shapes is None else tuple(shapes)
+    jobs = [(s, r) for s in shapes for r in remeshes]
+    rows = []
+    for k, (shape, remesh) in enumerate(tqdm(jobs, desc="transfer benchmark", disable=not progress)):
+        pair = correspondence_pair(shape, remesh=remesh, move=False, seed=seed + k)
+        rows += run_pair(pair, shape, rig=rig, correspondences=correspondences, skin_methods=skin_methods,
+                         orientations=orientations, n_landmarks=n_landmarks, seed=seed, cache=cache)
+    df = pd.DataFrame(rows)
+    keys = ["correspondence", "skin", "orientation"]
+    cols = ["joint_mean_cm", "joint_max_cm", "bone_angle_mean_deg", "correction_mean_deg", "weight_l1",
+            "precision", "recall", "deform_mean_cm", "deform_max_cm", "seconds_skeleton_and_skin"]
+    summary = df.groupby(keys, sort=False)[cols].median()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out / "transfer.csv") as fh:
+        df.to_csv(fh, index=False)
+    with atomic_write(out / "transfer.md") as fh:
+        fh.write(_markdown(df, summary, _machine()))
+    return df, summary
