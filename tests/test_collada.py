@@ -179,6 +179,36 @@ def written(tmp_path_factory, synthetic) -> Path:
 
 
 @pytest.fixture(scope="module")
+def transferred() -> Character:
+    """The tube's rig and motion transferred onto a tapered, bent copy: rest orientations, 4 influences."""
+    from workbench.model import Landmarks, SurfacePoint
+    from workbench.transfer import transfer
+
+    src = synthetic_character()
+    V = src.mesh.V.copy()
+    y = (V[:, 1] - V[:, 1].min()) / np.ptp(V[:, 1])
+    V[:, [0, 2]] *= (1.4 - 0.6 * y)[:, None]
+    V[:, 0] += 0.3 * y ** 2 * np.ptp(V[:, 1])
+    tgt = src.mesh.with_vertices(V)
+    idx = np.linspace(0, src.mesh.n_vertices - 1, 50).astype(int)
+    lm = Landmarks([SurfacePoint.at_vertex(src.mesh, int(i)) for i in idx],
+                   [SurfacePoint.at_vertex(tgt, int(i)) for i in idx])
+    c = transfer(src, tgt, lm, cache=False).character
+    assert c.skeleton.rest_rotations is not None and not np.allclose(c.skeleton.rest_rotations, np.eye(3))
+    return c
+
+
+@pytest.fixture(scope="module")
+def written_transferred(tmp_path_factory, transferred) -> Path:
+    path = tmp_path_factory.mktemp("collada") / "transferred.dae"
+    write_collada(path, transferred)
+    return path
+
+
+_WRITTEN = {"synthetic": "written", "cesium": "written_cesium", "transferred": "written_transferred"}
+
+
+@pytest.fixture(scope="module")
 def written_cesium(tmp_path_factory, cesium) -> Path:
     path = tmp_path_factory.mktemp("collada") / "cesium.dae"
     write_collada(path, cesium, meter=collada_unit(CESIUM).meter)
@@ -314,18 +344,18 @@ def test_written_asset_unit_and_up_axis(written, written_cesium):
     assert collada_unit(written_cesium) == ("meter", 1.0)
 
 
-def test_written_files_validate_against_the_collada_schema(written, written_cesium):
+def test_written_files_validate_against_the_collada_schema(written, written_cesium, written_transferred):
     schema = pytest.importorskip("collada.schema")
     validator = schema.ColladaValidator()
-    for path in (written, written_cesium):
+    for path in (written, written_cesium, written_transferred):
         ok = validator.validate(etree.parse(str(path)))
         assert ok, validator.COLLADA_SCHEMA_1_4_1_INSTANCE.error_log.last_error
 
 
-@pytest.mark.parametrize("which", ["synthetic", "cesium"])
+@pytest.mark.parametrize("which", ["synthetic", "cesium", "transferred"])
 def test_pycollada_reads_written_file(which, request):
     collada = pytest.importorskip("collada")
-    path = request.getfixturevalue("written" if which == "synthetic" else "written_cesium")
+    path = request.getfixturevalue(_WRITTEN[which])
     character = request.getfixturevalue(which)
     doc = collada.Collada(str(path))
     assert len(doc.geometries) == 1
@@ -337,9 +367,9 @@ def test_pycollada_reads_written_file(which, request):
     assert len(doc.animations) == character.skeleton.n_joints
 
 
-@pytest.mark.parametrize("which", ["synthetic", "cesium"])
+@pytest.mark.parametrize("which", ["synthetic", "cesium", "transferred"])
 def test_assimp_reads_written_file_and_poses_it_like_us(which, request):
-    path = request.getfixturevalue("written" if which == "synthetic" else "written_cesium")
+    path = request.getfixturevalue(_WRITTEN[which])
     c = request.getfixturevalue(which)
     scene = assimp_scene(path)
     mesh = scene["meshes"][0]

@@ -30,7 +30,7 @@ def _moved(seed=0):
 
 def test_similar_target_gets_the_moved_rig_and_the_same_motion(tmp_path):
     src, tgt, lm, s, R, t = _moved()
-    r = transfer(src, tgt, lm, cache=tmp_path)
+    r = transfer(src, tgt, lm, cache=tmp_path, root_turn="full")
     size = np.ptp(tgt.V, axis=0).max()
     assert np.abs(r.new_source.V - tgt.V).max() < 1e-3 * size
     J = joint_positions(r.skeleton)
@@ -42,6 +42,22 @@ def test_similar_target_gets_the_moved_rig_and_the_same_motion(tmp_path):
     P_src, P_tgt = pose_mesh(src), pose_mesh(r.character)
     assert np.abs(P_tgt - (s * P_src @ R.T + t)).max() < 5e-3 * size
     assert set(r.timings.stage) >= {"alignment", "fitting", "joints", "orientation", "motion", "skin"}
+
+
+def test_root_translation_turns_with_the_heading_by_default(tmp_path):
+    src, tgt, lm, s, R, t = _moved()
+    r = transfer(src, tgt, lm, cache=tmp_path)
+    H = r.root_turn
+    assert np.allclose(H[1], [0, 1, 0], atol=1e-9) and np.allclose(H @ H.T, np.eye(3))
+    # the heading is the turn about the vertical closest to the alignment's R
+    from workbench.stages.retarget import heading_of
+    assert np.allclose(H, heading_of(r.correspondence.alignment.transform.R))
+    assert np.trace(H.T @ R) > max(np.trace(heading_of(np.eye(3)).T @ R), 1.0)
+    d_src = src.motion.translations[:, 0] - src.skeleton.offsets[0]
+    d_tgt = r.motion.translations[:, 0] - r.skeleton.offsets[0]
+    assert np.allclose(d_tgt, r.root_scale * d_src @ H.T, atol=1e-9)
+    none = transfer(src, tgt, lm, cache=tmp_path, root_turn="none")
+    assert np.allclose(none.motion.translations[:, 0] - none.skeleton.offsets[0], none.root_scale * d_src)
 
 
 def test_result_is_cached_and_inputs_untouched(tmp_path):

@@ -9,6 +9,9 @@ from pathlib import Path
 
 __all__ = ["atomic_write", "atomic_directory"]
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
 
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w", *, encoding: str | None = "utf-8",
@@ -30,6 +33,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", *, encoding: str | No
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.chmod(tmp, 0o666 & ~_UMASK)           # mkstemp makes 0600; outputs get an ordinary file's mode
     binary = "b" in mode
     try:
         with os.fdopen(fd, mode, **({} if binary else {"encoding": encoding, "newline": newline})) as fh:
@@ -41,6 +45,20 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", *, encoding: str | No
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def _new_directory(parent: Path, prefix: str, suffix: str) -> Path:
+    """A new, uniquely named folder in `parent` with the ordinary mode (``0o777 & ~umask``; mkdtemp's is 0o700)."""
+    import secrets
+
+    for _ in range(100):
+        p = parent / f"{prefix}{secrets.token_hex(6)}{suffix}"
+        try:
+            p.mkdir()
+        except FileExistsError:
+            continue
+        return p
+    raise FileExistsError(f"no free temporary name in {parent}")
 
 
 @contextlib.contextmanager
@@ -79,7 +97,7 @@ def atomic_directory(path: str | os.PathLike, *, overwrite: bool = False, inputs
         raise WorkbenchError("output directory is not empty (pass overwrite=True / --overwrite to replace it)",
                              path=path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    tmp = _new_directory(path.parent, f".{path.name}.", ".partial")
     try:
         yield tmp
         old = None

@@ -23,7 +23,9 @@ from .pipeline import CorrespondenceResult, Pipeline, _STAGE_PARAMS, _route
 from .skinning import bind_pose_character, rest_inverse_bind
 from .stages.joints import JointParams, JointPlacement, JointResult
 from .stages.orientation import Orientation, OrientationParams, OrientationResult
-from .stages.retarget import retarget_motion, root_scale
+from .skinning import joint_positions
+from .stages.joints import kabsch
+from .stages.retarget import heading_of, retarget_motion, root_scale
 from .stages.skin import SkinTransfer, SkinTransferParams, SkinTransferResult
 
 __all__ = ["transfer", "TransferResult", "TransferPipeline"]
@@ -56,6 +58,8 @@ class TransferResult:
     skin_transfer : SkinTransferResult
     root_scale : float
         The translation scale of the motion (leg-length ratio).
+    root_turn : (3, 3) float64 or None
+        The rotation applied to the motion's root translation.
     timings : pandas.DataFrame
         One row per stage: seconds, cached, vertex counts.
     """
@@ -71,6 +75,7 @@ class TransferResult:
     orientation: OrientationResult
     skin_transfer: SkinTransferResult
     root_scale: float
+    root_turn: np.ndarray | None
     timings: pd.DataFrame = field(repr=False)
 
     def report(self) -> dict:
@@ -144,7 +149,8 @@ class TransferPipeline:
         elif correspondence.new_source.n_vertices != source.mesh.n_vertices:
             raise WorkbenchError("transfer: the given correspondence is for another source")
         rows = [dict(r) for r in correspondence.timings.to_dict("records")]
-        rig = self.rig(source, target, correspondence.new_source)
+        rig = self.rig(source, target, correspondence.new_source,
+                       frame_rotation=correspondence.alignment.transform.R)
         rows += rig.pop("rows")
         timings = pd.DataFrame(rows)
         timings["source_vertices"] = source.mesh.n_vertices
@@ -155,8 +161,9 @@ class TransferPipeline:
     def rig(self, source: Character, target: Mesh, new_source: Mesh, *, frame_rotation=None) -> dict:
         """The transfer stages alone, from a given new source (e.g. a known correspondence).
 
-        `frame_rotation` turns the motion's root translation (default: the
-        skeletons' heading rotation, :func:`workbench.stages.retarget.heading_rotation`).
+        `frame_rotation` is the source-to-target rotation that turns the
+        motion's root translation, reduced as ``OrientationParams.root_turn``
+        says (default: the best rigid fit of the joints).
 
         Returns
         -------
@@ -184,8 +191,13 @@ class TransferPipeline:
         scale = root_scale(source.skeleton, skeleton)
         moved = None
         if source.motion is not None:
-            moved = retarget_motion(source.skeleton, source.motion, skeleton, frame_rotation=frame_rotation,
-                                    scale=scale)
+            Q = kabsch(joint_positions(source.skeleton), jr.positions) if frame_rotation is None \
+                else np.asarray(frame_rotation, dtype=np.float64)
+            turn = self.orientation.params.root_turn
+            Q = heading_of(Q) if turn == "heading" else np.eye(3) if turn == "none" else Q
+            moved = retarget_motion(source.skeleton, source.motion, skeleton, frame_rotation=Q, scale=scale)
+        else:
+            Q = None
         rows.append({"stage": "motion", "seconds": time.perf_counter() - t0, "cached": False})
         sr = timed(self.skin, "skin", new_source, W, target)
         t0 = time.perf_counter()
@@ -194,7 +206,7 @@ class TransferPipeline:
                               name=f"{source.name or 'source'}->{target.name or 'target'}")
         rows.append({"stage": "assemble", "seconds": time.perf_counter() - t0, "cached": False})
         return {"skeleton": skeleton, "skin": skin, "motion": moved, "character": character, "joints": jr,
-                "orientation": orr, "skin_transfer": sr, "root_scale": scale, "rows": rows}
+                "orientation": orr, "skin_transfer": sr, "root_scale": scale, "root_turn": Q, "rows": rows}
 
 
 def transfer(source: Character, target: Mesh, landmarks="auto", *, motion: Motion | None = None,

@@ -24,7 +24,8 @@ towards the weighted centroid of its vertices.
 Joints that influence no vertex (end sites, MakeHuman's face-helper bones,
 an unweighted root) are placed from their parent: ``J_t = P_t + s R (J_s - P_s)``
 with ``P`` the parent joint, ``R`` the best-fit rotation of the nearest
-influenced ancestor's vertices (source -> new source, weighted Kabsch) and
+influenced ancestor's vertices (source -> new source, weighted Kabsch; for
+a root written over its children, those vertices) and
 ``s`` the length ratio of the parent's own bone (grandparent -> parent),
 falling back to the ratio of the ancestor's vertex spreads when that bone
 has no length. A root without influence is written over the vertices its
@@ -173,7 +174,7 @@ def joint_energy(c: np.ndarray, V: np.ndarray, J: np.ndarray, w: np.ndarray, *, 
     --------
     >>> V = np.eye(3); w = np.full(3, 1 / 3)
     >>> e, g = joint_energy(w, V, w @ V, w, w1=1, w2=1, w3=1)
-    >>> round(e, 12), np.abs(g).max() < 1e-12
+    >>> round(e, 12), bool(np.abs(g).max() < 1e-12)
     (0.0, True)
     """
     r = c @ V - J
@@ -344,7 +345,7 @@ class JointPlacement(Stage):
     """
 
     name = "joint_placement"
-    version = 1
+    version = 2
     Params = JointParams
 
     @staticmethod
@@ -360,6 +361,7 @@ class JointPlacement(Stage):
         Js = joint_positions(skeleton)
         scale = float(np.linalg.norm(np.ptp(Vs, axis=0))) or 1.0
         sets = influence_sets(weights, min_weight=p.min_weight)
+        own = list(sets)                         # the vertices each joint was placed over
         nJ = skeleton.n_joints
         Jt = np.full((nJ, 3), np.nan)
         method = np.array(["parent"] * nJ, dtype=object)
@@ -384,7 +386,8 @@ class JointPlacement(Stage):
                     idx = np.concatenate([sets[k][0] for k in kids])
                     w = np.concatenate([sets[k][1] for k in kids])
                     uniq, inv = np.unique(idx, return_inverse=True)
-                    solve(j, uniq, np.bincount(inv, weights=w))
+                    own[j] = (uniq, np.bincount(inv, weights=w))
+                    solve(j, *own[j])
                     method[j] = "children"
                 else:
                     raise WorkbenchError(f"joint placement: root joint {skeleton.names[j]!r} and its children "
@@ -395,12 +398,12 @@ class JointPlacement(Stage):
         def limb(j: int) -> tuple[np.ndarray, float, int]:
             """Rotation and spread ratio of the nearest ancestor-or-self that has vertices."""
             a = j
-            while a >= 0 and not len(sets[a][0]):
+            while a >= 0 and not len(own[a][0]):
                 a = int(skeleton.parents[a])
             if a < 0:
                 return np.eye(3), 1.0, -1
             if a not in rotation_cache:
-                idx, w = sets[a]
+                idx, w = own[a]
                 R = kabsch(Vs[idx], Vt[idx], w)
                 ss = _spread(Vs[idx], w)
                 rotation_cache[a] = (R, _spread(Vt[idx], w) / ss if ss > 0 else 1.0)

@@ -48,14 +48,25 @@ class OrientationParams:
         orientations (``C_j = I``), for targets in the source's pose.
     min_weight : float
         A vertex counts as influenced by a joint when its weight exceeds this.
+    root_turn : {"heading", "full", "none"}
+        How the motion's root translation is turned onto the target, from the
+        source-to-target rotation (the landmark alignment's in
+        :func:`workbench.transfer`): ``heading``, its turn about the vertical
+        (bodies of other builds in the same pose tilt the alignment by a
+        fraction of a degree, which sends a long walk centimetres off course);
+        ``full``, the whole rotation (targets lying or leaning); ``none``, not turned.
     """
 
     mode: str = "fit"
     min_weight: float = 0.0
+    root_turn: str = "heading"
 
     def __post_init__(self):
         if self.mode not in ("fit", "none"):
             raise WorkbenchError(f"OrientationParams.mode: expected 'fit' or 'none', got {self.mode!r}")
+        if self.root_turn not in ("heading", "full", "none"):
+            raise WorkbenchError(f"OrientationParams.root_turn: expected 'heading', 'full' or 'none', "
+                                 f"got {self.root_turn!r}")
         if not 0 <= self.min_weight < 1:
             raise WorkbenchError(f"OrientationParams.min_weight: expected a value in [0, 1), got {self.min_weight!r}")
 
@@ -86,8 +97,11 @@ class OrientationResult:
 
 def rotation_angles(R: np.ndarray) -> np.ndarray:
     """``(...,) float64``: the angle in degrees of each rotation matrix in `R` ``(..., 3, 3)``."""
-    tr = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
-    return np.degrees(np.arccos(tr))
+    R = np.asarray(R, dtype=np.float64)
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1) / 2
+    A = R - np.swapaxes(R, -1, -2)
+    s = np.sqrt((A ** 2).sum(axis=(-2, -1)) / 8)          # |sin|, precise near 0
+    return np.degrees(np.arctan2(s, c))
 
 
 def transferred_skeleton(skeleton: Skeleton, positions: np.ndarray, corrections: np.ndarray | None = None) -> Skeleton:
@@ -152,7 +166,7 @@ class Orientation(Stage):
     """
 
     name = "orientation"
-    version = 1
+    version = 2
     Params = OrientationParams
 
     @staticmethod

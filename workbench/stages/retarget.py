@@ -7,8 +7,9 @@ corrected axes, and the target limb's motion is the source's conjugated by
 ``C_j``. Translations are changes from the rest pose, scaled by the
 leg-length ratio: ``t_t = o_t + s (t_s - o_s)`` in the parent's frame (``o``
 the rest offsets); for a root, whose frame is the world, the change is also
-turned by the source-to-target heading rotation (:func:`heading_rotation`),
-so a target facing another way walks along its own forward axis.
+turned by the source-to-target rotation (by default only its turn about the
+vertical, :func:`heading_of`), so a target facing another way walks along its
+own forward axis.
 
 The scale ``s`` is the ratio of leg lengths (hip -> knee -> ankle, the mean
 of both sides) of the target and source skeletons when the joints can be
@@ -26,7 +27,7 @@ from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
 from ..skinning import joint_positions
 
-__all__ = ["leg_length", "root_scale", "heading_rotation", "retarget_motion"]
+__all__ = ["leg_length", "root_scale", "heading_of", "heading_rotation", "retarget_motion"]
 
 
 def leg_length(skeleton: Skeleton) -> float:
@@ -60,19 +61,13 @@ def leg_length(skeleton: Skeleton) -> float:
     return total
 
 
-def heading_rotation(source_joints: np.ndarray, target_joints: np.ndarray, *, up=(0.0, 1.0, 0.0)) -> np.ndarray:
-    """The rotation about `up` that best turns the source skeleton onto the target's.
-
-    The rotation of the joints' best rigid fit (Kabsch) is reduced to its
-    turn about the vertical: bodies of other proportions in the same pose tilt
-    the full fit by a fraction of a degree (0.6 deg for MakeHuman's default ->
-    tall heavy man), which turns a 3 m walk 3 cm off course, while a target
-    facing another way is a turn about the vertical.
+def heading_of(R, *, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """The turn about `up` closest to rotation `R` (maximising ``trace(H^T R)``).
 
     Parameters
     ----------
-    source_joints, target_joints : (J, 3) float64
-        Rest joint positions.
+    R : (3, 3) float64
+        A rotation.
     up : (3,) float, keyword-only
         The vertical (+y, the workbench's convention).
 
@@ -84,25 +79,36 @@ def heading_rotation(source_joints: np.ndarray, target_joints: np.ndarray, *, up
     Examples
     --------
     >>> from scipy.spatial.transform import Rotation
+    >>> R = Rotation.from_euler("yxz", [40, 5, -3], degrees=True).as_matrix()
+    >>> round(float(Rotation.from_matrix(heading_of(R)).as_euler("yxz", degrees=True)[0]), 1)
+    39.9
+    """
+    from scipy.spatial.transform import Rotation
+
+    R = np.asarray(R, dtype=np.float64)
+    u = np.asarray(up, dtype=np.float64)
+    u = u / np.linalg.norm(u)
+    A = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+    c = np.trace(R) - u @ R @ u            # trace(H(a)^T R) = c cos a + s sin a + u.R.u
+    s = -np.trace(A @ R)
+    return Rotation.from_rotvec(np.arctan2(s, c) * u).as_matrix()
+
+
+def heading_rotation(source_joints: np.ndarray, target_joints: np.ndarray, *, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """``(3, 3) float64``: the turn about `up` of the best rigid fit (Kabsch) of two joint sets ``(J, 3)``.
+
+    Examples
+    --------
+    >>> from scipy.spatial.transform import Rotation
     >>> P = np.random.default_rng(0).normal(size=(8, 3))
     >>> R = Rotation.from_euler("y", 40, degrees=True).as_matrix()
     >>> np.allclose(heading_rotation(P, P @ R.T), R)
     True
     """
-    from scipy.spatial.transform import Rotation
-
     from .joints import kabsch
 
-    u = np.asarray(up, dtype=np.float64)
-    u = u / np.linalg.norm(u)
-    R = kabsch(np.asarray(source_joints, dtype=np.float64), np.asarray(target_joints, dtype=np.float64))
-    # the turn about u closest to R: maximise trace(R_u(a)^T R) over a
-    A = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
-    P = np.outer(u, u)
-    c = np.trace(R) - np.trace(P @ R)          # coefficient of cos a in trace(R_u(a)^T R)
-    s = -np.trace(A @ R)                          # coefficient of sin a
-    a = np.arctan2(s, c)
-    return Rotation.from_rotvec(a * u).as_matrix()
+    return heading_of(kabsch(np.asarray(source_joints, dtype=np.float64),
+                             np.asarray(target_joints, dtype=np.float64)), up=up)
 
 
 def root_scale(source: Skeleton, target: Skeleton) -> float:

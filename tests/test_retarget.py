@@ -1,0 +1,213 @@
+"""Motion retargeting onto a transferred skeleton: scale, frame rotation, checks, and the convention end to end."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from workbench import WorkbenchError
+from workbench.assets.motions import generate_motion
+from workbench.assets.synthetic import synthetic_character
+from workbench.model import Motion, Skeleton, Skin
+from workbench.skinning import forward_kinematics, joint_positions, linear_blend_skinning, rest_inverse_bind
+from workbench.stages.orientation import transferred_skeleton
+from workbench.stages.retarget import leg_length, retarget_motion, root_scale
+
+Q = Rotation.from_euler("zyx", [40, -25, 60], degrees=True).as_matrix()
+
+
+def _humanoid():
+    """A small rig with MakeHuman default-rig names (so the legs are recognised); the pelvis is not at the origin."""
+    names, parents, offsets, ends = [], [], [], []
+
+    def add(name, parent, offset, end=False):
+        names.append(name)
+        parents.append(-1 if parent is None else names.index(parent))
+        offsets.append(offset)
+        ends.append(end)
+
+    add("root", None, [0.0, 9.0, 0.3])
+    add("spine05", "root", [0, 1.0, 0])
+    add("spine03", "spine05", [0, 1.5, 0.1])
+    add("neck01", "spine03", [0, 2.0, 0])
+    add("head", "neck01", [0, 0.8, 0.1])
+    add("head_end", "head", [0, 1.5, 0], True)
+    for side, x in (("L", 1.0), ("R", -1.0)):
+        add(f"upperleg01.{side}", "root", [x, -0.5, 0])
+        add(f"lowerleg01.{side}", f"upperleg01.{side}", [0.1 * x, -4.0, 0.1])
+        add(f"foot.{side}", f"lowerleg01.{side}", [0, -4.2, -0.2])
+        add(f"toe_end.{side}", f"foot.{side}", [0, -0.3, 1.2], True)
+        add(f"upperarm01.{side}", "spine03", [1.5 * x, 1.8, 0])
+        add(f"lowerarm01.{side}", f"upperarm01.{side}", [2.5 * x, -1.5, 0])
+        add(f"wrist.{side}", f"lowerarm01.{side}", [2.2 * x, -1.3, 0.1])
+    return Skeleton(names, parents, offsets, end_sites=ends)
+
+
+@pytest.fixture(scope="module")
+def humanoid():
+    skel = _humanoid()
+    return skel, generate_motion(skel, "walk", n_frames=20)
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return synthetic_character()
+
+
+def _scaled(skel, k, joints=None):
+    off = np.array(skel.offsets)
+    idx = slice(None) if joints is None else [skel.index(n) for n in joints]
+    off[idx] *= k
+    return dataclasses.replace(skel, offsets=off)
+
+
+# ------------------------------------------------------------------------------------ scale 1
+def test_same_skeleton_reproduces_the_motion_exactly(tube):
+    skel, m = tube.skeleton, tube.motion
+    for scale in (1.0, None):
+        out = retarget_motion(skel, m, skel, scale=scale)
+        assert np.array_equal(out.rotations, m.rotations)
+        assert np.array_equal(out.translations, m.translations)
+        assert out.frame_time == m.frame_time and out.n_frames == m.n_frames and out.name == m.name
+
+
+def test_same_humanoid_reproduces_the_motion(humanoid):
+    skel, m = humanoid
+    out = retarget_motion(skel, m, skel)
+    assert np.array_equal(out.rotations, m.rotations)
+    assert np.abs(out.translations - m.translations).max() < 1e-12       # o + (t - o): round-off only
+    assert np.abs(joint_positions(skel, out) - joint_positions(skel, m)).max() < 1e-12
+
+
+# ------------------------------------------------------------------------------ scaled skeleton
+@pytest.mark.parametrize("k", [0.5, 1.7])
+def test_uniformly_scaled_skeleton_scales_the_posed_joints(humanoid, k):
+    skel, m = humanoid
+    big = _scaled(skel, k)
+    assert leg_length(big) == pytest.approx(k * leg_length(skel), rel=1e-12)
+    assert root_scale(skel, big) == pytest.approx(k, rel=1e-12)
+    out = retarget_motion(skel, m, big)                  # scale=None: the leg-length ratio
+    assert np.array_equal(out.rotations, m.rotations)
+    P_src = joint_positions(skel, m)
+    P_big = joint_positions(big, out)
+    size = np.ptp(P_src.reshape(-1, 3), axis=0).max()
+    assert np.abs(P_big - k * P_src).max() < 1e-12 * size * k
+    # and the root really travels: the walk moves it by metres, not just the rest offset
+    assert np.linalg.norm(P_src[-1, 0] - P_src[0, 0]) > 1.0
+
+
+def test_uniformly_scaled_tube(tube):
+    skel, m = tube.skeleton, tube.motion
+    k = 2.5
+    big = _scaled(skel, k)
+    assert leg_length(skel) == pytest.approx(4.0)        # no legs: total bone length 0.5 + 1.2 + 1.2 + 1.1
+    assert root_scale(skel, big) == pytest.approx(k)
+    out = retarget_motion(skel, m, big)
+    assert np.abs(joint_positions(big, out) - k * joint_positions(skel, m)).max() < 1e-12
+
+
+def test_the_scale_is_the_leg_length_ratio_not_the_total_bone_length(humanoid):
+    skel, m = humanoid
+    P = joint_positions(skel)
+    legs = [np.linalg.norm(P[skel.index(f"lowerleg01.{s}")] - P[skel.index(f"upperleg01.{s}")])
+            + np.linalg.norm(P[skel.index(f"foot.{s}")] - P[skel.index(f"lowerleg01.{s}")]) for s in "LR"]
+    assert leg_length(skel) == pytest.approx(np.mean(legs), rel=1e-12)
+    long_legs = _scaled(skel, 2.0, ["lowerleg01.L", "foot.L", "lowerleg01.R", "foot.R"])
+    assert root_scale(skel, long_legs) == pytest.approx(2.0, rel=1e-12)
+    out = retarget_motion(skel, m, long_legs)
+    root = skel.index("root")
+    d_src = m.translations[:, root] - skel.offsets[root]
+    assert np.allclose(out.translations[:, root] - long_legs.offsets[root], 2.0 * d_src, atol=1e-12)
+    # an explicit scale wins
+    out3 = retarget_motion(skel, m, long_legs, scale=3.0)
+    assert np.allclose(out3.translations[:, root] - long_legs.offsets[root], 3.0 * d_src, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ frame rotation
+def test_frame_rotation_turns_the_root_displacements_only(humanoid):
+    skel, m = humanoid
+    out = retarget_motion(skel, m, skel, frame_rotation=Q, scale=1.5)
+    root = 0
+    d = m.translations[:, root] - skel.offsets[root]
+    assert np.allclose(out.translations[:, root], skel.offsets[root] + 1.5 * d @ Q.T, atol=1e-12)
+    assert not np.allclose(out.translations[:, root], skel.offsets[root] + 1.5 * d, atol=1e-3)
+    others = skel.parents >= 0
+    assert np.allclose(out.translations[:, others], skel.offsets[others], atol=1e-12)   # non-roots: no change
+    assert np.array_equal(out.rotations, m.rotations)
+
+
+def test_identity_frame_rotation_is_the_default(tube):
+    a = retarget_motion(tube.skeleton, tube.motion, tube.skeleton, frame_rotation=np.eye(3))
+    b = retarget_motion(tube.skeleton, tube.motion, tube.skeleton)
+    assert np.array_equal(a.translations, b.translations)
+
+
+# -------------------------------------------------------------------------------------- checks
+def test_mismatched_skeletons_and_bad_arguments_are_refused(tube):
+    skel, m = tube.skeleton, tube.motion
+    renamed = dataclasses.replace(skel, names=("root", "lower", "MIDDLE", "upper", "upper_end"))
+    with pytest.raises(WorkbenchError, match="joints"):
+        retarget_motion(skel, m, renamed)
+    reparented = Skeleton(skel.names, [-1, 0, 0, 2, 3], skel.offsets, end_sites=skel.end_sites)
+    with pytest.raises(WorkbenchError, match="hierarchy"):
+        retarget_motion(skel, m, reparented)
+    fewer = Skeleton(skel.names[:4], skel.parents[:4], skel.offsets[:4])
+    with pytest.raises(WorkbenchError):
+        retarget_motion(skel, m, fewer)
+    with pytest.raises(WorkbenchError):                            # the motion does not fit the source
+        retarget_motion(fewer, m, fewer)
+    for bad in (0.0, -1.0, np.nan, np.inf):
+        with pytest.raises(WorkbenchError, match="scale"):
+            retarget_motion(skel, m, skel, scale=bad)
+    for bad in (2 * np.eye(3), np.eye(4), np.ones((3, 3))):
+        with pytest.raises(WorkbenchError, match="frame_rotation"):
+            retarget_motion(skel, m, skel, frame_rotation=bad)
+    flat = Skeleton(["a", "b"], [-1, 0], [[0, 1, 0], [0, 0, 0]])
+    with pytest.raises(WorkbenchError, match="non-zero length"):
+        leg_length(flat)
+
+
+# ------------------------------------------------------------------------------- end to end
+@pytest.mark.parametrize("s, tau", [(1.0, (0.0, 0.0, 0.0)), (1.4, (2.0, -1.0, 3.0))])
+def test_rotated_target_plays_the_rotated_motion(tube, s, tau):
+    """Target = s Q source + tau; skeleton at s Q J + tau with corrections Q; motion with frame_rotation Q
+    (scale from the skeletons): every posed target vertex is s Q (posed source) + tau."""
+    c = tube
+    tau = np.asarray(tau)
+    Vt = s * c.mesh.V @ Q.T + tau
+    Jt = s * joint_positions(c.skeleton) @ Q.T + tau
+    target = transferred_skeleton(c.skeleton, Jt, np.tile(Q, (c.skeleton.n_joints, 1, 1)))
+    motion = retarget_motion(c.skeleton, c.motion, target, frame_rotation=Q)
+    skin = Skin(c.skin.weights, rest_inverse_bind(target))
+    posed_t = linear_blend_skinning(Vt, skin, forward_kinematics(target, motion))
+    posed_s = linear_blend_skinning(c.mesh.V, c.skin, forward_kinematics(c.skeleton, c.motion))
+    assert posed_t.shape == (c.motion.n_frames, c.mesh.n_vertices, 3)
+    assert np.abs(posed_t - (s * posed_s @ Q.T + tau)).max() < 1e-9
+    # the motion is not trivial: the source really moves away from its rest shape
+    assert np.abs(posed_s - c.mesh.V).max() > 0.5
+
+
+def test_hand_made_motion_on_a_rotated_target(tube):
+    """The same convention with a hand-made motion that also translates a non-root joint."""
+    c = tube
+    rng = np.random.default_rng(0)
+    F, J = 4, c.skeleton.n_joints
+    R = Rotation.random(F * J, random_state=1).as_matrix().reshape(F, J, 3, 3)
+    T = np.broadcast_to(c.skeleton.offsets, (F, J, 3)) + 0.2 * rng.normal(size=(F, J, 3))
+    m = Motion(1 / 24, R, T, name="random")
+    Jt = joint_positions(c.skeleton) @ Q.T
+    target = transferred_skeleton(c.skeleton, Jt, np.tile(Q, (J, 1, 1)))
+    mt = retarget_motion(c.skeleton, m, target, frame_rotation=Q)
+    skin = Skin(c.skin.weights, rest_inverse_bind(target))
+    posed_t = linear_blend_skinning(c.mesh.V @ Q.T, skin, forward_kinematics(target, mt))
+    posed_s = linear_blend_skinning(c.mesh.V, c.skin, forward_kinematics(c.skeleton, m))
+    assert np.abs(posed_t - posed_s @ Q.T).max() < 1e-9
+
+
+def test_docstring_examples():
+    import doctest
+
+    from workbench.stages import retarget
+    result = doctest.testmod(retarget)
+    assert result.attempted > 0 and result.failed == 0
