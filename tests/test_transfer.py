@@ -118,3 +118,79 @@ def test_save_writes_a_complete_folder_atomically(tmp_path):
         r.save(out, overwrite=True, inputs=[inp])
     assert inp.read_bytes() == before
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+
+
+# ------------------------------------------------------------------ bad input
+def _written_source(tmp_path):
+    from workbench.io.collada import write_collada
+    src = synthetic_character()
+    path = tmp_path / "src.dae"
+    write_collada(path, src)
+    return src, path
+
+
+def test_source_without_skin_is_an_error(tmp_path):
+    import re
+    from workbench.io import load_source
+    _, path = _written_source(tmp_path)
+    text = path.read_text()
+    geom = re.search(r'<geometry id="([^"]+)"', text).group(1)
+    text = re.sub(r"<library_controllers>.*</library_controllers>", "", text, flags=re.S)
+    text = re.sub(r"<instance_controller.*?</instance_controller>", f'<instance_geometry url="#{geom}"/>', text,
+                  flags=re.S)
+    bad = tmp_path / "noskin.dae"
+    bad.write_text(text)
+    with pytest.raises(WorkbenchError, match="no skin controller") as info:
+        load_source(bad)
+    assert "noskin.dae" in str(info.value)
+
+
+def test_weights_of_a_missing_joint_are_an_error(tmp_path):
+    from workbench.io import load_source
+    _, path = _written_source(tmp_path)
+    text = path.read_text()
+    bad = tmp_path / "missing.dae"
+    bad.write_text(text.replace(">root lower middle upper upper_end<", ">root lower middle nobody upper_end<", 1))
+    with pytest.raises(WorkbenchError, match="nobody") as info:
+        load_source(bad)
+    assert "missing.dae" in str(info.value)
+
+
+def test_bvh_skeleton_must_cover_the_weighted_joints_and_motion_needs_frames(tmp_path):
+    from workbench.io import load_source
+    from workbench.io.bvh import write_bvh
+    src, path = _written_source(tmp_path)
+    bvh = tmp_path / "src.bvh"
+    write_bvh(bvh, src.skeleton, src.motion)
+    c = load_source(path, skeleton=bvh)          # matching names: fine
+    assert c.skeleton.n_joints == src.skeleton.n_joints and c.motion.n_frames == src.motion.n_frames
+    renamed = tmp_path / "renamed.bvh"
+    renamed.write_text(bvh.read_text().replace("JOINT middle", "JOINT centre"))
+    with pytest.raises(WorkbenchError, match="middle") as info:
+        load_source(path, skeleton=renamed)
+    assert "renamed.bvh" in str(info.value)
+    empty = tmp_path / "empty.bvh"
+    text = bvh.read_text()
+    empty.write_text(text[:text.index("Frames:")] + "Frames: 0\nFrame Time: 0.0333333\n")
+    with pytest.raises(WorkbenchError, match="positive number of frames"):
+        load_source(path, motion=empty)
+
+
+def test_target_with_a_hole_and_a_second_component_is_rigged(tmp_path, caplog):
+    import logging
+    from workbench.model import Mesh
+    src, tgt, lm, *_ = _moved(5)
+    keep = np.ones(tgt.n_faces, bool)
+    keep[[10, 11, 12]] = False                     # a hole
+    box = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]]) * 0.1 + tgt.V.max(axis=0) + 0.5
+    V = np.vstack([tgt.V, box])
+    n = tgt.n_vertices
+    F = np.vstack([tgt.F[keep], n + np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])])
+    holed = Mesh(V, F, name="holed")
+    lm2 = Landmarks(lm.source, [SurfacePoint.at_vertex(holed, int(tgt.F[p.face][np.argmax(p.barycentric)]))
+                                for p in lm.target])
+    with caplog.at_level(logging.INFO, logger="workbench.pipeline"):
+        r = transfer(src, holed, lm2, cache=tmp_path)
+    assert "2 components" in caplog.text
+    assert r.skin.n_vertices == holed.n_vertices and np.all(np.isfinite(r.skin.dense()))
+    assert np.allclose(r.skin.dense().sum(axis=1), 1)
