@@ -95,3 +95,19 @@ def test_bad_shape_is_an_error_message(tmp_path, capsys):
     assert code == 2
     assert "error" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_transfer_command_from_the_makehuman_exporter(demo_out, tmp_path, capsys):
+    src = tmp_path / "src"
+    assert main(["assets", "export", "makehuman", "--rig", "game_engine", "--motion", "wave",
+                 "--max-influences", "4", "--out", str(src)]) == 0
+    out = tmp_path / "t"
+    assert main(["transfer", "--source", str(src / "character.dae"), "--motion", str(src / "character.bvh"),
+                 "--target", str(demo_out / "child" / "character.obj"), "--auto-landmarks",
+                 "--skin-method", "inpainting", "--out", str(out)]) == 0
+    c = read_collada(out / "character.dae")
+    s = read_collada(src / "character.dae")
+    assert c.skeleton.n_joints == s.skeleton.n_joints and c.mesh.n_vertices == 13380
+    assert c.motion.n_frames == s.motion.n_frames
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["landmarks"] >= 50 and rep["max_influences"] == 4

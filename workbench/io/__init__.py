@@ -143,19 +143,25 @@ def load_source(path: str | os.PathLike, *, skeleton: str | os.PathLike | None =
         motion = Path(motion)
         sk_m, mo = read_bvh(motion)
         idx = _match_names(c.skeleton.names, sk_m.names)
-        missing = [n for n, i in zip(c.skeleton.names, idx) if i is None]
+        Wc = c.skin.weights.tocsc()
+        leaf = np.array([len(c.skeleton.children(j)) == 0 for j in range(c.skeleton.n_joints)])
+        ends = c.skeleton.end_sites | (leaf & (np.diff(Wc.indptr) == 0))    # BVH End Sites have no names
+        missing = [n for n, i, e in zip(c.skeleton.names, idx, ends) if i is None and not e]
         if missing:
             raise WorkbenchError(f"the motion has no joint named {missing[0]!r} ({len(missing)} of the source's "
-                                 f"{c.skeleton.n_joints} joints are missing)", path=motion)
-        idx = np.array(idx)
+                                 f"{int((~ends).sum())} joints are missing)", path=motion)
         for j, p in enumerate(c.skeleton.parents):
-            if p >= 0 and sk_m.parents[idx[j]] != idx[p]:
+            if p >= 0 and idx[j] is not None and sk_m.parents[idx[j]] != idx[p]:
                 raise WorkbenchError(f"joint {c.skeleton.names[j]!r}: its parent in the motion differs from the "
                                      "source skeleton's", path=motion)
-        R = mo.rotations[:, idx]
-        R = np.einsum("jba,fjbc->fjac", c.skeleton.rest_rotations, R)    # BVH rests world-aligned
-        T = np.array(mo.translations[:, idx])
-        has_pos = np.array([any(ch.endswith("position") for ch in sk_m.channels[i]) for i in idx])
-        T[:, ~has_pos] = c.skeleton.offsets[~has_pos]
+        F, J = mo.n_frames, c.skeleton.n_joints
+        R = np.tile(np.eye(3), (F, J, 1, 1))            # end sites (BVH does not name them) stay at rest
+        T = np.tile(c.skeleton.offsets, (F, 1, 1))
+        have = np.array([i is not None for i in idx])
+        src = np.array([i for i in idx if i is not None], dtype=np.int64)
+        R[:, have] = np.einsum("jba,fjbc->fjac", c.skeleton.rest_rotations[have], mo.rotations[:, src])
+        has_pos = np.array([any(ch.endswith("position") for ch in sk_m.channels[i]) for i in src], dtype=bool)
+        rows = np.flatnonzero(have)[has_pos]
+        T[:, rows] = mo.translations[:, src[has_pos]]
         c = c.with_motion(dataclasses.replace(mo, rotations=R, translations=T, name=motion.stem))
     return c
