@@ -6,7 +6,7 @@ import numpy as np
 
 from .errors import WorkbenchError
 
-__all__ = ["correspondence_errors", "cumulative_curve", "flipped_triangles", "left_right_swaps"]
+__all__ = ["correspondence_errors", "cumulative_curve", "flipped_triangles", "left_right_swaps", "weight_errors"]
 
 
 def correspondence_errors(X: np.ndarray, truth: np.ndarray, height: float) -> dict:
@@ -67,3 +67,36 @@ def left_right_swaps(X: np.ndarray, truth: np.ndarray, lateral: np.ndarray) -> f
     d_true = np.linalg.norm(X - truth, axis=1)
     d_mirror = np.linalg.norm(X - mirrored, axis=1)
     return float(100.0 * np.mean(d_mirror[far] < d_true[far]))
+
+
+def weight_errors(W, T) -> dict:
+    """Skin-weight errors against the truth.
+
+    Parameters
+    ----------
+    W, T : (m, J) scipy.sparse matrix or array of float64
+        Weights and true weights.
+
+    Returns
+    -------
+    dict
+        ``weight_l1`` (mean over vertices of ``sum_j |W_ij - T_ij|``, 0..2), ``weight_l1_max``,
+        ``precision`` and ``recall`` of the influence sets (mean over vertices).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> weight_errors(np.array([[1.0, 0], [0.5, 0.5]]), np.array([[1.0, 0], [1.0, 0]]))["weight_l1"]
+    0.5
+    """
+    import scipy.sparse as sp
+
+    W, T = sp.csr_matrix(W), sp.csr_matrix(T)
+    if W.shape != T.shape:
+        raise WorkbenchError(f"weight errors: shapes differ, {W.shape} vs {T.shape}")
+    l1 = np.asarray(abs(W - T).sum(axis=1)).ravel()
+    Wb, Tb = (W > 0).astype(np.float64), (T > 0).astype(np.float64)
+    both = np.asarray(Wb.multiply(Tb).sum(axis=1)).ravel()
+    nw, nt = np.asarray(Wb.sum(axis=1)).ravel(), np.asarray(Tb.sum(axis=1)).ravel()
+    return {"weight_l1": float(l1.mean()), "weight_l1_max": float(l1.max()),
+            "precision": float(np.mean(both / np.maximum(nw, 1))), "recall": float(np.mean(both / np.maximum(nt, 1)))}

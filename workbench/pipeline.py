@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from .errors import WorkbenchError
@@ -65,7 +66,8 @@ class CorrespondenceResult:
     landmarks : Landmarks
     alignment, fairing, fitting, final : stage results (with their histories)
     timings : pandas.DataFrame
-        One row per stage: seconds, whether it came from the cache, vertex counts.
+        One row per stage: ``seconds`` (this call: a cache hit is fast), ``cached``,
+        ``computed_seconds`` (what computing the stage took, also for a cache hit), vertex counts.
     """
 
     new_source: Mesh
@@ -126,7 +128,8 @@ class Pipeline:
         if isinstance(landmarks, str) and landmarks == "auto":
             cached = self.landmark_stage.is_cached(source, target)
             res = self.landmark_stage.run(source, target)
-            return res.landmarks, {"stage": "landmarks (auto)", "seconds": time.perf_counter() - t0, "cached": cached}
+            return res.landmarks, {"stage": "landmarks (auto)", "seconds": time.perf_counter() - t0, "cached": cached,
+                                   "computed_seconds": float(res.seconds)}
         if isinstance(landmarks, (str, os.PathLike)):
             from .stages.landmarks import load_landmarks
             lm = load_landmarks(Path(landmarks), source, target)
@@ -138,7 +141,8 @@ class Pipeline:
         cached = stage.is_cached(*inputs)
         t0 = time.perf_counter()
         result = stage.run(*inputs)
-        return result, {"stage": label, "seconds": time.perf_counter() - t0, "cached": cached}
+        return result, {"stage": label, "seconds": time.perf_counter() - t0, "cached": cached,
+                        "computed_seconds": float(getattr(result, "seconds", np.nan))}
 
     def run(self, source: Mesh, target: Mesh, landmarks="auto") -> CorrespondenceResult:
         for what, m in (("source", source), ("target", target)):
@@ -156,12 +160,21 @@ class Pipeline:
         rows.append(row)
         fm, row = self._timed(self.final, "final model", fi.fitted, fa.faired_target, target)
         rows.append(row)
-        timings = pd.DataFrame(rows)
+        timings = _timings(rows)
         timings["source_vertices"] = source.n_vertices
         timings["target_vertices"] = target.n_vertices
         return CorrespondenceResult(new_source=fm.new_source, aligned=al.aligned, faired_source=fa.faired_source,
                                     faired_target=fa.faired_target, fitted=fi.fitted, landmarks=lm,
                                     alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings)
+
+
+def _timings(rows: list) -> pd.DataFrame:
+    """The timing rows as a table; steps that are not cached stages computed what they took."""
+    t = pd.DataFrame(rows)
+    if "computed_seconds" not in t:
+        t["computed_seconds"] = np.nan
+    t["computed_seconds"] = t["computed_seconds"].fillna(t["seconds"])
+    return t
 
 
 def _checked(mesh: Mesh, what: str) -> Mesh:

@@ -19,7 +19,7 @@ import pandas as pd
 
 from .errors import WorkbenchError
 from .model import Character, Mesh, Motion, Skin
-from .pipeline import CorrespondenceResult, Pipeline, _STAGE_PARAMS, _route
+from .pipeline import CorrespondenceResult, Pipeline, _STAGE_PARAMS, _route, _timings
 from .skinning import bind_pose_character, rest_inverse_bind
 from .stages.joints import JointParams, JointPlacement, JointResult
 from .stages.orientation import Orientation, OrientationParams, OrientationResult
@@ -61,7 +61,8 @@ class TransferResult:
     root_turn : (3, 3) float64 or None
         The rotation applied to the motion's root translation.
     timings : pandas.DataFrame
-        One row per stage: seconds, cached, vertex counts.
+        One row per stage: ``seconds`` (this call), ``cached``, ``computed_seconds`` (what
+        computing the stage took, also when it came from the cache), vertex counts.
     """
 
     new_source: Mesh
@@ -152,7 +153,7 @@ class TransferPipeline:
         rig = self.rig(source, target, correspondence.new_source,
                        frame_rotation=correspondence.alignment.transform.R)
         rows += rig.pop("rows")
-        timings = pd.DataFrame(rows)
+        timings = _timings(rows)
         timings["source_vertices"] = source.mesh.n_vertices
         timings["target_vertices"] = target.n_vertices
         return TransferResult(new_source=correspondence.new_source, source=source, correspondence=correspondence,
@@ -181,7 +182,8 @@ class TransferPipeline:
             cached = stage.is_cached(*inputs)
             t0 = time.perf_counter()
             res = stage.run(*inputs)
-            rows.append({"stage": label, "seconds": time.perf_counter() - t0, "cached": cached})
+            rows.append({"stage": label, "seconds": time.perf_counter() - t0, "cached": cached,
+                         "computed_seconds": float(res.seconds)})
             return res
 
         jr = timed(self.joints, "joints", source.mesh, source.skeleton, W, new_source)

@@ -37,27 +37,15 @@ import pandas as pd
 import scipy.sparse as sp
 
 from .._files import atomic_write
+from ..metrics import weight_errors
 from .tables import markdown_table
 from ..errors import WorkbenchError
 
-__all__ = ["SKIN_METHODS", "ORIENTATIONS", "run_pair", "run_benchmark", "weight_errors", "bone_angles"]
+__all__ = ["SKIN_METHODS", "ORIENTATIONS", "run_pair", "run_benchmark", "bone_angles"]
 
 SKIN_METHODS = ("thesis", "thesis-nofilter", "inpainting", "closest")
 ORIENTATIONS = ("fit", "none")
 _UNITS_CM = 10.0          # MakeHuman is in decimetres
-
-
-def weight_errors(W, T) -> dict:
-    """Mean per-vertex L1 and influence-set precision/recall of weights `W` against truth `T`, both ``(m, J)``."""
-    W, T = sp.csr_matrix(W), sp.csr_matrix(T)
-    if W.shape != T.shape:
-        raise WorkbenchError(f"weight errors: shapes differ, {W.shape} vs {T.shape}")
-    l1 = np.asarray(abs(W - T).sum(axis=1)).ravel()
-    Wb, Tb = (W > 0).astype(np.float64), (T > 0).astype(np.float64)
-    both = np.asarray(Wb.multiply(Tb).sum(axis=1)).ravel()
-    nw, nt = np.asarray(Wb.sum(axis=1)).ravel(), np.asarray(Tb.sum(axis=1)).ravel()
-    return {"weight_l1": float(l1.mean()), "weight_l1_max": float(l1.max()),
-            "precision": float(np.mean(both / np.maximum(nw, 1))), "recall": float(np.mean(both / np.maximum(nt, 1)))}
 
 
 def bone_angles(P: np.ndarray, T: np.ndarray, parents: np.ndarray) -> np.ndarray:

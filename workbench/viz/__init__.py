@@ -17,3 +17,8 @@ __all__ = ["configure", "mesh_plotter", "motion_player", "render_frames", "scree
            "show_side_by_side", "skeleton_polydata", "weights_plotter", "scalar_plotter",
            "show_scalars_side_by_side", "overlay_plotter", "show_overlays_side_by_side", "landmarks_plotter",
            "add_markers", "marker_radius", "OVERLAY_COLORS", "LandmarkPicker", "PickerState"]
+from .views import (CATEGORY_COLORS, REFERENCE_COLOR, motion_player_side_by_side, poses_side_by_side,  # noqa: E402
+                    skeleton_side_by_side, weights_browser, weights_side_by_side)
+
+__all__ += ["skeleton_side_by_side", "weights_side_by_side", "weights_browser", "poses_side_by_side",
+            "motion_player_side_by_side", "CATEGORY_COLORS", "REFERENCE_COLOR"]

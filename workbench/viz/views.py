@@ -16,7 +16,9 @@ from ..model import Mesh, Skeleton
 __all__ = ["configure", "mesh_plotter", "skeleton_polydata", "weights_plotter", "show_side_by_side",
            "screenshot", "render_frames", "motion_player", "scalar_plotter", "show_scalars_side_by_side",
            "overlay_plotter", "show_overlays_side_by_side", "landmarks_plotter", "add_markers", "marker_radius",
-           "OVERLAY_COLORS"]
+           "OVERLAY_COLORS",
+           "skeleton_side_by_side", "weights_side_by_side", "weights_browser", "poses_side_by_side",
+           "motion_player_side_by_side", "CATEGORY_COLORS", "REFERENCE_COLOR"]
 
 WINDOW_SIZE = (640, 640)
 _configured = False
@@ -517,3 +519,472 @@ def landmarks_plotter(source: Mesh, target: Mesh, landmarks, *, labels=None, tit
         add_markers(p, P, radius=marker_radius(mesh, fraction=radius_fraction), labels=text if show_labels else None,
                     scalars=np.arange(K), clim=[0, max(K - 1, 1)], name="landmarks", font_size=10)
     return p
+
+
+# ------------------------------------------------------------------ transfer views (skeleton, skin, motion)
+#: colours of the joint categories drawn by :func:`skeleton_side_by_side` (cycled for more categories)
+CATEGORY_COLORS = ("#34495e", "#e67e22", "#8e44ad", "#16a085", "#c0392b", "#2980b9")
+#: colour of a reference (e.g. true) skeleton drawn over a result
+REFERENCE_COLOR = "#27ae60"
+
+
+def _check_points(P, n: int, what: str) -> np.ndarray:
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape != (n, 3):
+        raise WorkbenchError(f"{what}: expected shape ({n}, 3), got {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise WorkbenchError(f"{what}: non-finite position at row {int(np.flatnonzero(~np.isfinite(P).all(1))[0])}")
+    return P
+
+
+def _check_count(seq, n: int, what: str, name: str) -> None:
+    if seq is not None and len(seq) != n:
+        raise WorkbenchError(f"{what}: expected {n} {name}, got {len(seq)}")
+
+
+def _png(img: np.ndarray) -> bytes:
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _bounds_of(points: Sequence[np.ndarray]) -> np.ndarray:
+    lo = np.min([np.asarray(P).reshape(-1, 3).min(0) for P in points], axis=0)
+    hi = np.max([np.asarray(P).reshape(-1, 3).max(0) for P in points], axis=0)
+    return np.stack([lo, hi])
+
+
+def _panel_title(p, text: str, font_size: int = 10) -> None:
+    """A title in the active panel's upper-left corner, the same size in every panel.
+
+    (pyvista's corner text rescales with the viewport, so panels of a grid
+    would get titles of different sizes.)
+    """
+    actor = p.add_text(text, position=(0.02, 0.98), viewport=True, font_size=font_size, color="black",
+                       name="title")
+    actor.GetTextProperty().SetVerticalJustificationToTop()
+
+
+def skeleton_side_by_side(meshes: Sequence[Mesh], skeletons: Sequence[Skeleton], joints: Sequence[np.ndarray], *,
+                          titles: Sequence[str] | None = None, categories: Sequence | None = None,
+                          reference_joints: Sequence | None = None, reference_label: str = "reference",
+                          opacity: float = 0.3, share_frame: bool = True, point_size: float = 7.0,
+                          window_size: tuple[int, int] | None = None):
+    """Skeletons over their (semi-transparent) meshes, one panel each, one row.
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh
+        ``k`` meshes, e.g. a source and the target it was transferred to.
+    skeletons : sequence of Skeleton
+        ``skeletons[i]`` has ``J_i`` joints (its parents give the bones).
+    joints : sequence of (J_i, 3) float arrays
+        Joint world positions (computed elsewhere, e.g. ``skinning.joint_positions``).
+    titles : sequence of str, optional
+    categories : sequence of ((J_i,) str or None), optional
+        A label per joint (e.g. how it was placed); each label gets a colour of
+        :data:`CATEGORY_COLORS` (the same label the same colour in every
+        panel) and a coloured word in the panel's lower corner.
+    reference_joints : sequence of ((J_i, 3) float or None), optional
+        A second set of positions for the same skeleton (e.g. the true rig),
+        drawn as thin :data:`REFERENCE_COLOR` bones under the result.
+    reference_label : str
+        Its word in the corner.
+    opacity : float
+        Of the meshes, in ``[0, 1]`` (low, so the bones show through).
+    share_frame : bool
+        One camera framing all meshes (their relative sizes show); else each
+        panel frames its own mesh.
+    point_size : float
+        Joint dots, in pixels.
+    window_size : (w, h), optional
+        Default 420 x 640 pixels per panel.
+
+    Returns
+    -------
+    pyvista.Plotter
+        Shape ``(1, k)``. In each panel the actors are ``mesh``, ``bones``,
+        one ``joints-<label>`` per category (or ``joints``), and
+        ``reference-bones`` / ``reference-joints`` when given.
+    """
+    k = len(meshes)
+    if k == 0:
+        raise WorkbenchError("skeleton_side_by_side: no meshes")
+    what = "skeleton_side_by_side"
+    _check_count(skeletons, k, what, "skeletons")
+    _check_count(joints, k, what, "joint arrays")
+    _check_count(titles, k, what, "titles")
+    _check_count(categories, k, what, "category arrays")
+    _check_count(reference_joints, k, what, "reference joint arrays")
+    if not 0 <= opacity <= 1:
+        raise WorkbenchError(f"{what}: opacity must be in [0, 1], got {opacity}")
+    P = [_check_points(jt, sk.n_joints, f"{what}: joints[{i}]") for i, (sk, jt) in enumerate(zip(skeletons, joints))]
+    cats = [None] * k if categories is None else [None if c is None else np.asarray(c).astype(str) for c in categories]
+    for i, c in enumerate(cats):
+        if c is not None and c.shape != (skeletons[i].n_joints,):
+            raise WorkbenchError(f"{what}: categories[{i}]: expected {skeletons[i].n_joints} labels, got {c.shape}")
+    refs = [None] * k if reference_joints is None else [
+        None if r is None else _check_points(r, skeletons[i].n_joints, f"{what}: reference_joints[{i}]")
+        for i, r in enumerate(reference_joints)]
+    labels = sorted({str(x) for c in cats if c is not None for x in c})
+    colour = {lab: CATEGORY_COLORS[n % len(CATEGORY_COLORS)] for n, lab in enumerate(labels)}
+    shared = _bounds_of([m.V for m in meshes] + P) if share_frame else None
+    p = _plotter(shape=(1, k), window_size=window_size or (420 * k, 640))
+    for i, (m, sk) in enumerate(zip(meshes, skeletons)):
+        p.subplot(0, i)
+        p.add_mesh(_polydata(m.V, m.F), opacity=opacity, name="mesh")
+        if refs[i] is not None:
+            p.add_mesh(skeleton_polydata(sk, refs[i]), color=REFERENCE_COLOR, line_width=2, name="reference-bones")
+            p.add_points(refs[i], color=REFERENCE_COLOR, point_size=max(2.0, point_size - 2),
+                         render_points_as_spheres=True, name="reference-joints")
+        p.add_mesh(skeleton_polydata(sk, P[i]), color="#c0392b", line_width=4, name="bones")
+        if cats[i] is None:
+            p.add_points(P[i], color=CATEGORY_COLORS[0], point_size=point_size, render_points_as_spheres=True,
+                         name="joints")
+        else:
+            for lab in labels:
+                sel = cats[i] == lab
+                if sel.any():
+                    p.add_points(P[i][sel], color=colour[lab], point_size=point_size,
+                                 render_points_as_spheres=True, name=f"joints-{lab}")
+            words = [lab for lab in labels if (cats[i] == lab).any()]
+            for n, lab in enumerate(reversed(words)):     # "label: count" in its colour, bottom-left, stacked
+                p.add_text(f"{lab}: {int((cats[i] == lab).sum())}", position=(6, 6 + 18 * n), font_size=9,
+                           color=colour[lab], name=f"category-{lab}")
+        if refs[i] is not None:
+            p.add_text(reference_label, position="lower_right", font_size=9, color=REFERENCE_COLOR,
+                       name="reference-label")
+        if titles:
+            _panel_title(p, titles[i], font_size=11)
+        _front_camera(p, shared if shared is not None else _bounds_of([m.V, P[i]]))
+    if share_frame:
+        p.link_views()
+    return p
+
+
+def _weight_column(W, j: int, n: int, what: str) -> np.ndarray:
+    import scipy.sparse as sp
+    if sp.issparse(W):
+        w = np.asarray(W[:, [j]].toarray(), dtype=np.float64).ravel()
+    else:
+        w = np.asarray(W, dtype=np.float64)[:, j]
+    if w.shape != (n,):
+        raise WorkbenchError(f"{what}: expected {n} weight rows, got {w.shape}")
+    return w
+
+
+def _weight_panel(p, mesh: Mesh, w: np.ndarray, cmap: str, title: str | None, bar: bool, bounds=None):
+    pd = _polydata(mesh.V, mesh.F)
+    pd.point_data["weight"] = w
+    actor = p.add_mesh(pd, scalars="weight", cmap=cmap, clim=[0.0, 1.0], show_scalar_bar=False, name="weights")
+    if bar:
+        b = p.add_scalar_bar(title="weight", color="black", fmt="%.1f", vertical=False, n_labels=3,
+                             position_x=0.15, position_y=0.03, width=0.7, height=0.07, title_font_size=12,
+                             label_font_size=10)
+        b.SetTextPositionToPrecedeScalarBar()
+    if title:
+        _panel_title(p, title)
+    _front_camera(p, mesh.bounds() if bounds is None else bounds)
+    return actor
+
+
+def weights_side_by_side(meshes: Sequence[Mesh], weights: Sequence[Sequence[np.ndarray]], *,
+                         titles: Sequence[str] | None = None, row_labels: Sequence[str] | None = None,
+                         cmap: str = "viridis", share_frame: bool = False,
+                         panel_size: tuple[int, int] = (300, 440)):
+    """A grid of one-bone weight heat maps: a row per bone, a column per mesh (or method).
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh
+        ``k`` meshes, one per column (the same mesh may appear in several
+        columns, e.g. a target skinned by different methods).
+    weights : sequence of sequences of (n_c,) float arrays
+        ``weights[r][c]`` is one bone's weight at each vertex of ``meshes[c]``
+        (computed elsewhere), drawn on the fixed range ``[0, 1]``.
+    titles : sequence of str, optional
+        One per column.
+    row_labels : sequence of str, optional
+        One per row (e.g. the bone's name), written under the column title.
+    cmap : str
+    share_frame : bool
+        One camera framing all meshes; by default each panel frames its mesh,
+        so small and large bodies fill their panels alike.
+    panel_size : (w, h)
+        Pixels per panel.
+
+    Returns
+    -------
+    pyvista.Plotter
+        Shape ``(rows, k)``; one scalar bar, in the last panel.
+    """
+    what = "weights_side_by_side"
+    k, rows = len(meshes), len(weights)
+    if k == 0 or rows == 0:
+        raise WorkbenchError(f"{what}: expected at least one mesh and one row of weights")
+    _check_count(titles, k, what, "titles")
+    _check_count(row_labels, rows, what, "row labels")
+    vals = []
+    for r, row in enumerate(weights):
+        if len(row) != k:
+            raise WorkbenchError(f"{what}: weights[{r}] has {len(row)} arrays for {k} meshes")
+        vals.append([_check_values(m, w, f"{what}: weights[{r}][{c}]") for c, (m, w) in enumerate(zip(meshes, row))])
+    shared = _union_bounds(meshes) if share_frame else None
+    p = _plotter(shape=(rows, k), window_size=(panel_size[0] * k, panel_size[1] * rows))
+    for r in range(rows):
+        for c, m in enumerate(meshes):
+            p.subplot(r, c)
+            parts = [titles[c] if titles else None, row_labels[r] if row_labels else None]
+            _weight_panel(p, m, vals[r][c], cmap, "\n".join(s for s in parts if s) or None,
+                          bar=(r == rows - 1 and c == k - 1), bounds=shared)
+    return p
+
+
+def weights_browser(meshes: Sequence[Mesh], weights: Sequence, names: Sequence[str], *,
+                    titles: Sequence[str] | None = None, options: Sequence[str] | None = None,
+                    bone: str | None = None, cmap: str = "viridis", panel_size: tuple[int, int] = (260, 420)):
+    """An ipywidgets dropdown of bones and the chosen bone's weights on every mesh, side by side.
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh
+        ``k`` meshes (columns).
+    weights : sequence of (n_c, J) sparse matrices or arrays
+        ``weights[c]``: every bone's weight at each vertex of ``meshes[c]``;
+        the columns are the joints of `names`.
+    names : sequence of str
+        ``J`` joint names (the columns of every weight matrix).
+    titles : sequence of str, optional
+        One per column.
+    options : sequence of str, optional
+        The bones offered (default all of `names`).
+    bone : str, optional
+        Shown first (default the first option).
+    cmap : str
+    panel_size : (w, h)
+
+    Returns
+    -------
+    ipywidgets.VBox
+        Dropdown and image; ``box.show_bone(name)`` renders that bone and
+        returns the PNG bytes.
+    """
+    import ipywidgets as widgets
+
+    what = "weights_browser"
+    k = len(meshes)
+    if k == 0:
+        raise WorkbenchError(f"{what}: no meshes")
+    _check_count(weights, k, what, "weight matrices")
+    _check_count(titles, k, what, "titles")
+    names = [str(s) for s in names]
+    for c, (m, W) in enumerate(zip(meshes, weights)):
+        if tuple(np.shape(W)) != (m.n_vertices, len(names)):
+            raise WorkbenchError(f"{what}: weights[{c}]: expected shape ({m.n_vertices}, {len(names)}), "
+                                 f"got {tuple(np.shape(W))}")
+    import scipy.sparse as sp
+    mats = [sp.csc_matrix(W) if sp.issparse(W) else np.asarray(W, dtype=np.float64) for W in weights]
+    opts = list(options) if options is not None else list(names)
+    unknown = [o for o in opts if o not in names]
+    if unknown or not opts:
+        raise WorkbenchError(f"{what}: unknown bone(s) {unknown[:3]}" if unknown else f"{what}: no bones to offer")
+    first = bone if bone is not None else opts[0]
+    if first not in names:
+        raise WorkbenchError(f"{what}: unknown bone {first!r}")
+    size = (panel_size[0] * k, panel_size[1])
+    p = _plotter(shape=(1, k), window_size=size, off_screen=True)
+    j0 = names.index(first)
+    for c, m in enumerate(meshes):
+        p.subplot(0, c)
+        _weight_panel(p, m, _weight_column(mats[c], j0, m.n_vertices, what), cmap,
+                      titles[c] if titles else None, bar=(c == k - 1))
+    image = widgets.Image(format="png", width=size[0], height=size[1])
+    dropdown = widgets.Dropdown(options=opts, value=first, description="bone")
+
+    def show_bone(name: str) -> bytes:
+        if name not in names:
+            raise WorkbenchError(f"{what}: unknown bone {name!r}")
+        j = names.index(name)
+        for c, m in enumerate(meshes):
+            # a new surface per bone: pyvista 0.49 does not re-map scalars changed in place
+            p.subplot(0, c)
+            pd = _polydata(m.V, m.F)
+            pd.point_data["weight"] = _weight_column(mats[c], j, m.n_vertices, what)
+            p.add_mesh(pd, scalars="weight", cmap=cmap, clim=[0.0, 1.0], show_scalar_bar=False, name="weights",
+                       reset_camera=False)
+        p.render()
+        png = _png(p.screenshot(return_img=True))
+        image.value = png
+        return png
+
+    dropdown.observe(lambda change: show_bone(change["new"]), names="value")
+    show_bone(first)
+    box = widgets.VBox([dropdown, image])
+    box.show_bone = show_bone
+    return box
+
+
+def _check_frames(meshes, frames_V, skeletons, frames_joints, what):
+    k = len(meshes)
+    if k == 0:
+        raise WorkbenchError(f"{what}: no meshes")
+    _check_count(frames_V, k, what, "posed vertex arrays")
+    _check_count(skeletons, k, what, "skeletons")
+    _check_count(frames_joints, k, what, "posed joint arrays")
+    if (skeletons is None) != (frames_joints is None):
+        raise WorkbenchError(f"{what}: give both skeletons and frames_joints, or neither")
+    Vs, Js = [], []
+    for i, m in enumerate(meshes):
+        V = np.asarray(frames_V[i], dtype=np.float64)
+        if V.ndim != 3 or V.shape[1:] != (m.n_vertices, 3):
+            raise WorkbenchError(f"{what}: frames_V[{i}]: expected (frames, {m.n_vertices}, 3), got {V.shape}")
+        Vs.append(V)
+        if frames_joints is not None:
+            J = np.asarray(frames_joints[i], dtype=np.float64)
+            if J.shape != (len(V), skeletons[i].n_joints, 3):
+                raise WorkbenchError(f"{what}: frames_joints[{i}]: expected ({len(V)}, {skeletons[i].n_joints}, 3), "
+                                     f"got {J.shape}")
+            Js.append(J)
+    n_frames = {len(V) for V in Vs}
+    if len(n_frames) != 1:
+        raise WorkbenchError(f"{what}: every character needs the same number of frames, got "
+                             f"{[len(V) for V in Vs]}")
+    return Vs, (Js if frames_joints is not None else None), n_frames.pop()
+
+
+def poses_side_by_side(meshes: Sequence[Mesh], frames_V: Sequence[np.ndarray], *,
+                       skeletons: Sequence[Skeleton] | None = None, frames_joints: Sequence[np.ndarray] | None = None,
+                       titles: Sequence[str] | None = None, labels: Sequence[str] | None = None,
+                       opacity: float = 1.0, share_frame: bool = True,
+                       panel_size: tuple[int, int] = (300, 420)):
+    """Several characters posed at the same frames: a row per character, a column per frame.
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh
+        ``k`` characters' meshes (their faces are used).
+    frames_V : sequence of (f, n_i, 3) float arrays
+        ``frames_V[i]``: posed vertices of ``meshes[i]`` at the ``f`` frames
+        shown (e.g. ``pose_mesh(character, frames=[...])``); same ``f`` for all.
+    skeletons : sequence of Skeleton, optional
+    frames_joints : sequence of (f, J_i, 3) float arrays, optional
+        Posed joints (e.g. ``joint_positions(skeleton, motion.frames([...]))``),
+        drawn over the meshes (lower `opacity` to see them).
+    titles : sequence of str, optional
+        One per character (row).
+    labels : sequence of str, optional
+        One per frame (column); default ``frame 0``, ``frame 1`` ...
+    opacity : float
+    share_frame : bool
+        One camera for every panel (sizes and distances walked compare);
+        else one per row (each character fills its row). Either way a row's
+        camera frames all its frames, so the motion shows.
+    panel_size : (w, h)
+
+    Returns
+    -------
+    pyvista.Plotter
+        Shape ``(k, f)``; every panel's actors are ``mesh`` (and ``bones``, ``joints``).
+    """
+    what = "poses_side_by_side"
+    Vs, Js, f = _check_frames(meshes, frames_V, skeletons, frames_joints, what)
+    k = len(meshes)
+    _check_count(titles, k, what, "titles")
+    _check_count(labels, f, what, "labels")
+    if not 0 <= opacity <= 1:
+        raise WorkbenchError(f"{what}: opacity must be in [0, 1], got {opacity}")
+    everything = _bounds_of(Vs + (Js or []))
+    p = _plotter(shape=(k, f), window_size=(panel_size[0] * f, panel_size[1] * k))
+    for i, m in enumerate(meshes):
+        row = everything if share_frame else _bounds_of([Vs[i]] + ([Js[i]] if Js else []))
+        for c in range(f):
+            p.subplot(i, c)
+            label = labels[c] if labels is not None else f"frame {c}"
+            mesh_plotter(m, V=Vs[i][c], skeleton=skeletons[i] if skeletons is not None else None,
+                         joints=Js[i][c] if Js is not None else None, plotter=p, opacity=opacity, bounds=row)
+            _panel_title(p, f"{titles[i] if titles else ''} {label}".strip())
+    return p
+
+
+def motion_player_side_by_side(meshes: Sequence[Mesh], frames_V: Sequence[np.ndarray], *,
+                               skeletons: Sequence[Skeleton] | None = None,
+                               frames_joints: Sequence[np.ndarray] | None = None,
+                               titles: Sequence[str] | None = None, opacity: float = 1.0, share_frame: bool = True,
+                               fps: float = 30.0, panel_size: tuple[int, int] = (360, 480)):
+    """An ipywidgets player (Play + slider) of several characters moving together, side by side.
+
+    Parameters
+    ----------
+    meshes : sequence of Mesh
+        ``k`` characters' meshes.
+    frames_V : sequence of (f, n_i, 3) float arrays
+        Posed vertices of each character (e.g. :func:`workbench.pose_mesh`), same ``f``.
+    skeletons : sequence of Skeleton, optional
+    frames_joints : sequence of (f, J_i, 3) float arrays, optional
+        Posed joints, drawn when given (with `skeletons`).
+    titles : sequence of str, optional
+    opacity : float
+        Of the meshes.
+    share_frame : bool
+        One camera for all panels (framing every frame of every character),
+        else one per character; fixed over the frames either way, so motion shows.
+    fps : float
+        Playback rate.
+    panel_size : (w, h)
+
+    Returns
+    -------
+    ipywidgets.VBox
+        ``box.show_frame(i)`` renders frame ``i`` of every character and
+        returns the PNG bytes.
+    """
+    import ipywidgets as widgets
+
+    what = "motion_player_side_by_side"
+    Vs, Js, f = _check_frames(meshes, frames_V, skeletons, frames_joints, what)
+    k = len(meshes)
+    _check_count(titles, k, what, "titles")
+    if not (np.isfinite(fps) and fps > 0):
+        raise WorkbenchError(f"{what}: fps must be a positive number, got {fps!r}")
+    size = (panel_size[0] * k, panel_size[1])
+    everything = _bounds_of(Vs + (Js or []))
+    p = _plotter(shape=(1, k), window_size=size, off_screen=True)
+    datasets = []
+    for i, m in enumerate(meshes):
+        p.subplot(0, i)
+        own = everything if share_frame else _bounds_of([Vs[i]] + ([Js[i]] if Js else []))
+        mesh_plotter(m, V=Vs[i][0], skeleton=skeletons[i] if skeletons is not None else None,
+                     joints=Js[i][0] if Js is not None else None, plotter=p, opacity=opacity, bounds=own)
+        if titles:
+            _panel_title(p, titles[i], font_size=11)
+        acts = p.renderers[p.renderers.active_index].actors
+        datasets.append((acts["mesh"].mapper.dataset,
+                         acts["bones"].mapper.dataset if "bones" in acts else None,
+                         acts["joints"].mapper.dataset if "joints" in acts else None))
+    image = widgets.Image(format="png", width=size[0], height=size[1])
+    play = widgets.Play(min=0, max=f - 1, step=1, interval=int(1000 / fps), description="play")
+    slider = widgets.IntSlider(min=0, max=f - 1, description="frame")
+    widgets.jslink((play, "value"), (slider, "value"))
+
+    def show_frame(t: int) -> bytes:
+        t = int(t)
+        if not 0 <= t < f:
+            raise WorkbenchError(f"{what}: frame {t} outside 0..{f - 1}")
+        for i, (surface, bones, dots) in enumerate(datasets):
+            surface.points = Vs[i][t]
+            if "Normals" in surface.point_data:          # smooth shading: keep the lighting right
+                surface.compute_normals(cell_normals=False, split_vertices=False, inplace=True)
+            if bones is not None:
+                bones.points = Js[i][t]
+                dots.points = Js[i][t]
+        p.render()
+        png = _png(p.screenshot(return_img=True))
+        image.value = png
+        return png
+
+    slider.observe(lambda change: show_frame(change["new"]), names="value")
+    show_frame(0)
+    box = widgets.VBox([widgets.HBox([play, slider]), image])
+    box.show_frame = show_frame
+    return box
