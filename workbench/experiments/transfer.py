@@ -118,7 +118,8 @@ def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours",
             for mode in orientations:
                 skin_params = {"method": "thesis", "filtering": method != "thesis-nofilter"} \
                     if method.startswith("thesis") else {"method": "inpainting" if method == "inpainting" else "thesis"}
-                tp = TransferPipeline(cache=cache, mode=mode, max_influences=max_influences, skin=skin_params)
+                # the transfer stages are always computed, so their seconds are real
+                tp = TransferPipeline(cache=False, mode=mode, max_influences=max_influences, skin=skin_params)
                 t1 = time.perf_counter()
                 res = tp.rig(source, pair.target, new_source)
                 seconds = {r["stage"]: r["seconds"] for r in res["rows"]}
