@@ -111,3 +111,26 @@ def test_transfer_command_from_the_makehuman_exporter(demo_out, tmp_path, capsys
     assert c.motion.n_frames == s.motion.n_frames
     rep = json.loads((out / "report.json").read_text())
     assert rep["landmarks"] >= 50 and rep["max_influences"] == 4
+
+
+def test_demo_character_reads_back_in_pycollada_and_assimp(demo_out):
+    collada = pytest.importorskip("collada")
+    from test_collada import assimp_pose, assimp_scene
+    from workbench.io.collada import collada_unit
+    from workbench.skinning import pose_mesh
+
+    path = demo_out / "child" / "character.dae"
+    c = read_collada(path)
+    doc = collada.Collada(str(path))
+    assert doc.geometries[0].primitives[0].vertex.shape == (13380, 3)
+    (ctrl,) = doc.controllers
+    assert len(ctrl.joint_matrices) == c.skeleton.n_joints and len(ctrl.weights) == c.skin.weights.nnz
+    scene = assimp_scene(path)
+    mesh = scene["meshes"][0]
+    corners = c.mesh.F.ravel()
+    assert len(mesh["V"]) == len(corners)
+    meter = collada_unit(path).meter
+    size = np.ptp(c.mesh.V, axis=0).max()
+    posed = pose_mesh(c, frames=[0, 17, 45])
+    for k, f in enumerate([0, 17, 45]):
+        assert np.abs(assimp_pose(scene, f) / meter - posed[k][corners]).max() < 1e-5 * size
