@@ -20,7 +20,7 @@ from .errors import WorkbenchError
 from .model import Landmarks, Mesh
 from .stages.alignment import Alignment, AlignmentParams, AlignmentResult
 from .stages.base import Stage
-from .stages.correspondence import FinalModel, FinalModelResult
+from .stages.correspondence import FinalModel, FinalModelParams, FinalModelResult
 from .stages.fairing import Fairing, FairingParams, FairingResult
 from .stages.fitting import Fitting, FittingParams, FittingResult
 
@@ -84,6 +84,7 @@ class CorrespondenceResult:
 
 
 _STAGE_PARAMS = {"alignment": AlignmentParams, "fairing": FairingParams, "fitting": FittingParams,
+                 "final": FinalModelParams,
                  "landmarks": AutoLandmarksParams}
 
 
@@ -117,7 +118,7 @@ class Pipeline:
         self.alignment = Alignment(AlignmentParams(**routed["alignment"]), cache=cache)
         self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
         self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
-        self.final = FinalModel(cache=cache)
+        self.final = FinalModel(FinalModelParams(**routed["final"]), cache=cache)
 
     def _landmarks(self, landmarks, source: Mesh, target: Mesh) -> tuple[Landmarks, dict]:
         t0 = time.perf_counter()

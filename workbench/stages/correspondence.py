@@ -4,6 +4,18 @@ Each fitted source vertex's closest point on B_t is stored as (face,
 barycentric); B_t has the target's topology, so the same (face, barycentric)
 evaluated on the original target M_t puts the vertex on the target's real,
 detailed surface.
+
+Projecting a dense mesh onto a coarser or differently meshed surface folds
+some triangles over (in creases: armpits, between fingers and toes) even when
+the fit did not: on the benchmark's other-topology pairs the projection
+flipped 83-116 triangles where the fitted mesh had 0-14 (and projecting the
+*true* positions flips 49-58). With ``keep_unfolded=True`` (the default) the
+vertices of a triangle that the projection turns over (against the fitted
+mesh's normal) keep their fitted position, repeated until none is turned;
+that left 14-36 flips on those pairs, moved ~2 % of the vertices at most
+1 cm off the surface, and did not change the mean error (0.175 -> 0.173 %).
+``FinalModelResult.kept`` marks those vertices; ``keep_unfolded=False`` is
+the thesis' plain projection.
 """
 
 from __future__ import annotations
@@ -23,7 +35,22 @@ __all__ = ["FinalModelParams", "FinalModel", "FinalModelResult"]
 
 @dataclass(frozen=True)
 class FinalModelParams:
-    """No options yet; kept so the stage is keyed like the others."""
+    """Options of the final model.
+
+    Attributes
+    ----------
+    keep_unfolded : bool
+        Vertices whose projection would turn a triangle over keep their fitted position.
+    max_rounds : int
+        Cap on the rounds of restoring vertices.
+    """
+
+    keep_unfolded: bool = True
+    max_rounds: int = 20
+
+    def __post_init__(self):
+        if int(self.max_rounds) != self.max_rounds or self.max_rounds < 1:
+            raise WorkbenchError(f"FinalModelParams.max_rounds: expected a positive integer, got {self.max_rounds!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,6 +67,9 @@ class FinalModelResult:
         Its barycentric coordinates in that face.
     residual : (n,) float64
         Distance from the fitted vertex to B_t (input units): how far the fit was from the target.
+    kept : (n,) bool
+        Vertices left at their fitted position because projecting them turned a triangle over
+        (their ``faces``/``barycentric`` still give their closest point on the target).
     seconds : float
     """
 
@@ -47,6 +77,7 @@ class FinalModelResult:
     faces: np.ndarray
     barycentric: np.ndarray
     residual: np.ndarray
+    kept: np.ndarray
     seconds: float = 0.0
 
 
@@ -54,7 +85,7 @@ class FinalModel(Stage):
     """``FinalModel().run(fitted, faired_target, target)`` -> :class:`FinalModelResult`."""
 
     name = "final_model"
-    version = 1
+    version = 2
     Params = FinalModelParams
 
     @staticmethod
@@ -66,6 +97,22 @@ class FinalModel(Stage):
         V = evaluate(target, cp.faces, cp.barycentric)
         if not np.all(np.isfinite(V)):
             raise WorkbenchError("final model: non-finite positions")
+        kept = np.zeros(len(V), dtype=bool)
+        if p.keep_unfolded:
+            F = fitted.F
+
+            def normals(X):
+                t = X[F]
+                return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
+            ref = normals(fitted.V)
+            for _ in range(int(p.max_rounds)):
+                turned = np.einsum("ij,ij->i", normals(V), ref) < 0
+                if not turned.any():
+                    break
+                vs = np.unique(F[turned])
+                V[vs] = fitted.V[vs]
+                kept[vs] = True
         new = dataclasses.replace(fitted.with_vertices(V), name=f"new_source({target.name})")
         return FinalModelResult(new_source=new, faces=cp.faces, barycentric=cp.barycentric,
-                                residual=np.sqrt(cp.sqr_distance))
+                                residual=np.sqrt(cp.sqr_distance), kept=kept)
