@@ -143,3 +143,12 @@ def test_normalization_brings_any_scale_to_unit_size_and_undoes(mode):
         ops.normalization(V, F, mode="box")
     with pytest.raises(WorkbenchError, match="zero total area"):
         ops.normalization(np.zeros_like(V), F)
+
+
+def test_vertex_areas_leave_out_zero_area_faces():
+    # a projected mesh may put two vertices on one point: that face adds no area and no NaN
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [1, 1, 0.0]])
+    F = np.array([[0, 1, 2], [1, 3, 2], [1, 4, 3]])
+    for preset in ("elastiface", "thesis"):
+        a = ops.vertex_areas(V, F, preset=preset)
+        assert np.all(np.isfinite(a)) and a.sum() == pytest.approx(1.0) and a[4] == 0

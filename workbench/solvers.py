@@ -830,7 +830,12 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
     opt.set_maxeval(int(maxeval))
     if memory is not None:
         opt.set_vector_storage(int(memory))
-    result = _run(opt, tracker, z0.ravel(), stage, gtol_rel)
+    try:
+        result = _run(opt, tracker, z0.ravel(), stage, gtol_rel)
+    finally:
+        # break the cycle opt -> objective (tracker) -> opt: the garbage collector cannot free
+        # nlopt's C++ object through it, which kept ~750 MB per MakeHuman transfer alive
+        tracker.opt = None
     if tracker.best_z is None:
         raise WorkbenchError(f"{stage}: nlopt stopped before evaluating the energy (result {result})")
     X = np.array(back(tracker.best_z.reshape(X0.shape)))

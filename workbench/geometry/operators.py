@@ -214,7 +214,9 @@ def vertex_areas(V, F, *, preset: str = "elastiface") -> np.ndarray:
     -------
     (n,) float64
         Non-negative; summing to the surface area in both presets; ``0`` for
-        unreferenced vertices.
+        unreferenced vertices. Zero-area faces (a projected mesh may have
+        coincident vertices) add nothing and are left out, as their
+        cotangents are undefined.
 
     Examples
     --------
@@ -226,6 +228,12 @@ def vertex_areas(V, F, *, preset: str = "elastiface") -> np.ndarray:
     V, F = mesh_arrays(V, F)
     kind = (igl.MASSMATRIX_TYPE_VORONOI if _check_preset(preset) == "elastiface"
             else igl.MASSMATRIX_TYPE_BARYCENTRIC)
+    fa = face_areas(V, F)
+    keep = fa > 1e-14 * max(float(fa.max(initial=0.0)), 1e-300)
+    if not keep.all():
+        F = F[keep]
+    if len(F) == 0:
+        return np.zeros(len(V))
     areas = np.array(_square(igl.massmatrix(V, F, kind), len(V)).diagonal(), dtype=np.float64)
     if not np.all(np.isfinite(areas)):
         raise WorkbenchError(f"vertex_areas: non-finite area at vertex {int(np.argmax(~np.isfinite(areas)))}")
