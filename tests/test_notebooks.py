@@ -16,6 +16,7 @@ def test_notebook_runs(path, tmp_path):
     assert not any(c.get("outputs") for c in nb.cells if c.cell_type == "code"), "committed with outputs"
     nb.cells = [c for c in nb.cells if "interactive" not in c.get("metadata", {}).get("tags", [])]
     os.environ["PYVISTA_OFF_SCREEN"] = "true"
+    os.environ["WORKBENCH_NOTEBOOK_SMALL"] = "1"     # notebook 08 runs its figures at the small size
     client = NotebookClient(nb, timeout=900, kernel_name="python3",
                             resources={"metadata": {"path": str(tmp_path)}})
     client.execute()
