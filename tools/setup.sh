@@ -2,14 +2,17 @@
 # Set up everything the workbench needs on a fresh machine, idempotently:
 #   - Debian packages: libassimp5 (assimp, read by pyassimp in the tests),
 #     libsuitesparse-dev (CHOLMOD, built into scikit-sparse for the solvers),
-#     OpenGL/EGL/OSMesa libraries for pyvista's off-screen rendering;
-#   - a virtual environment in .venv with the package (editable) and its extras.
+#     OpenGL/EGL/OSMesa libraries for pyvista's off-screen rendering (also what the
+#     trame server renders JupyterLab's views with), chromium for the browser test
+#     (tests/test_browser.py drives it with Playwright; Playwright downloads no browser);
+#   - a virtual environment in .venv with the package (editable) and its extras
+#     (dev: pytest, playwright...; notebook: JupyterLab, pyvista's trame backend).
 # Re-running it only installs what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PY=${PYTHON:-python3}
-APT_PACKAGES="libassimp5 libgl1 libegl1 libosmesa6 libxrender1 libsuitesparse-dev"
+APT_PACKAGES="libassimp5 libgl1 libegl1 libosmesa6 libxrender1 libsuitesparse-dev chromium"
 
 missing=""
 for pkg in $APT_PACKAGES; do

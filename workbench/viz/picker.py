@@ -325,8 +325,8 @@ def _fmt_point(sp: SurfacePoint) -> str:
 class LandmarkPicker:
     """Click landmark pairs on two meshes shown side by side (JupyterLab).
 
-    Right-click (or press P over) a point of the source, then its match on
-    the target; repeat. Each click is snapped onto the mesh as a
+    Right-click a point of the source, then its match on the target;
+    repeat. Each click is snapped onto the mesh as a
     ``(face, barycentric)`` point and drawn as a sphere with the pair's
     number on both meshes. A table lists the pairs; the buttons undo the
     last change, delete the selected row, clear everything, and save or load
@@ -357,11 +357,14 @@ class LandmarkPicker:
 
     Notes
     -----
-    Mouse picking needs an interactive view: :meth:`show` uses pyvista's
-    ``trame`` Jupyter backend when it is installed (``pip install
-    'pyvista[jupyter]'``). Without it (and in headless runs) :meth:`show`
-    displays a static picture of the current pairs, and :meth:`click`
-    simulates a click at a 3D point through the same VTK picking path.
+    Mouse picking needs a server-rendered view: in JupyterLab :meth:`show`
+    uses pyvista's trame server backend (installed by the ``notebook``
+    extra), whose view forwards the browser's mouse events to this
+    plotter's VTK interactor, so the right-click runs VTK's cell picker and
+    :meth:`_on_pick`. Without trame (and in headless runs, e.g.
+    ``PYVISTA_OFF_SCREEN=true``) :meth:`show` displays a static picture of
+    the current pairs, and :meth:`click` simulates a click at a 3D point
+    through the same VTK picking path.
     """
 
     def __init__(self, source_mesh: Mesh, target_mesh: Mesh, *, landmarks: Landmarks | None = None,
@@ -378,7 +381,7 @@ class LandmarkPicker:
         if landmarks is None and path is not None and self.path.is_file():
             self._run(lambda: self.state.load(self.path), refresh=False)
             self.state._history.clear()
-        self._radius = {s: views.marker_radius(m) for s, m in self.state.meshes.items()}
+        self._radius = {s: views.marker_radius(m, fraction=0.009) for s, m in self.state.meshes.items()}
         self.last_outcome: str | None = None
         self._selected: int | None = None
         self._updating = False
@@ -394,9 +397,13 @@ class LandmarkPicker:
             p.add_text(side, font_size=11, color="black", position="upper_right", name=f"{side}-title")
             views._front_camera(p, mesh.bounds())
         p.subplot(0, 0)
+        # right-click picking (VTK's RightButtonPressEvent): the trame server view forwards the
+        # browser's mouse events to this interactor, so it fires in JupyterLab as on a desktop;
+        # the cell picker reports the actor hit, which tells the side (markers are not pickable)
         p.enable_surface_point_picking(callback=self._on_pick, use_picker=True, show_point=False,
-                                       picker="cell", font_size=10,
-                                       show_message="right-click (or P): source point, then target point")
+                                       picker="cell", font_size=10, left_clicking=False,
+                                       show_message="right-click a source point, then its match on the target")
+        self.viewer = None                        # the trame view, once shown interactively
 
         # ---- the panel
         self.counter = widgets.HTML()
@@ -413,10 +420,10 @@ class LandmarkPicker:
                                      ("clear", "times", self._on_clear), ("save", "save", self._on_save),
                                      ("load", "folder-open", self._on_load)):
             b = widgets.Button(description=label, icon=icon, layout=widgets.Layout(width="auto"))
-            b.on_click(handler)
+            b.on_click(views.on_main_thread(handler))    # it renders: on the main thread (views.on_main_thread)
             buttons[label] = b
         self.buttons = buttons
-        self.table.observe(self._on_select, names="value")
+        self.table.observe(views.on_main_thread(self._on_select, coalesce=True), names="value")
         self.image = widgets.Image(format="png")
         self.panel = widgets.VBox([self.counter, widgets.HBox(list(buttons.values())), self.path_box,
                                    self.header, self.table, self.status])
@@ -517,6 +524,11 @@ class LandmarkPicker:
         self.plotter.subplot(*self.plotter.renderers.index_to_loc(active))
         if getattr(self.plotter, "_rendered", False):
             self.plotter.render()
+        if self.viewer is not None:                # the trame view: push the new picture to the browser
+            try:
+                self.viewer.update()
+            except Exception:                      # a closed view (kernel-side): nothing to update
+                self.viewer = None
 
     def table_lines(self) -> list[str]:
         """The table's rows as text: ``#  source face (barycentric)  target face (barycentric)``."""
@@ -580,28 +592,39 @@ class LandmarkPicker:
         return buf.getvalue()
 
     def show(self, *, interactive: bool | None = None) -> None:
-        """Display the picker in Jupyter.
+        """Display the picker in Jupyter: the two views, then the panel (counter, buttons, table).
 
         Parameters
         ----------
         interactive : bool, optional
-            True: the trame backend (mouse picking; an ImportError says what
-            to install if it is missing). False: a static picture kept
-            current as the state changes. Default: trame when it is
-            installed and the session is not headless-by-request
-            (``PYVISTA_OFF_SCREEN=true``), else static.
+            True: a server-rendered trame view (pyvista's ``"server"``
+            backend, the trame server rendering this plotter) in which a
+            right-click picks; an ImportError says what to install if trame
+            is missing. False: a static picture kept current as the state
+            changes. Default: interactive when :func:`workbench.viz.configure`
+            chose a trame backend (in a Jupyter kernel, not
+            ``PYVISTA_OFF_SCREEN=true``), else static.
         """
         from IPython.display import display
         import ipywidgets as widgets
 
+        from . import views
+
         if interactive is None:
-            interactive = _trame_available() and os.environ.get("PYVISTA_OFF_SCREEN", "").lower() not in (
-                "1", "true", "yes")
+            interactive = views.current_backend() in views.TRAME_BACKENDS and _trame_available()
         elif interactive and not _trame_available():
             raise ImportError("LandmarkPicker.show(interactive=True) needs pyvista's trame backend: "
-                              "pip install 'pyvista[jupyter]'")
+                              "pip install -e '.[notebook]' (or 'pyvista[jupyter]')")
         if interactive:
-            viewer = self.plotter.show(jupyter_backend="trame", return_viewer=True)
+            if views.current_backend() not in views.TRAME_BACKENDS:
+                views._server_proxy_settings(views._pv())
+                views._skip_vtk_wasm()
+            # "server": always server-side rendering (the "trame" view's client mode would render in
+            # the browser, where no pick reaches the interactor); the menu starts collapsed so it
+            # covers little of the source view
+            viewer = self.plotter.show(jupyter_backend="server", return_viewer=True,
+                                       jupyter_kwargs={"collapse_menu": True})
+            self.viewer = getattr(viewer, "viewer", None)
             if isinstance(viewer, widgets.Widget):
                 display(widgets.VBox([viewer, self.panel]))
             else:
@@ -626,16 +649,6 @@ class LandmarkPicker:
 
 
 def _trame_available() -> bool:
-    """Whether pyvista's trame Jupyter backend can be used (checked without changing the theme)."""
-    import pyvista as pv
-    previous = pv.global_theme.jupyter_backend
-    try:
-        pv.set_jupyter_backend("trame")
-        return True
-    except (ImportError, ValueError):
-        return False
-    finally:
-        try:
-            pv.set_jupyter_backend(previous)
-        except (ImportError, ValueError):
-            pass
+    """Whether pyvista's trame Jupyter backend is installed (checked without importing or changing it)."""
+    from .views import _trame_installed
+    return _trame_installed()

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
+import functools
 import io
 import os
+import threading
 from pathlib import Path
 from typing import Sequence
 
@@ -21,7 +24,13 @@ __all__ = ["configure", "mesh_plotter", "skeleton_polydata", "weights_plotter", 
            "motion_player_side_by_side", "CATEGORY_COLORS", "REFERENCE_COLOR"]
 
 WINDOW_SIZE = (640, 640)
+#: pyvista's Jupyter backends served by a trame server; mouse picking fires in "trame" and "server"
+#: (server-side rendering), not in "client" (vtk.js renders in the browser)
+TRAME_BACKENDS = ("trame", "server", "client")
 _configured = False
+_backend: str | None = None
+_main_loop = None                  # the kernel's asyncio loop (main thread), see on_main_thread
+_TRUE = ("1", "true", "yes", "on")
 
 
 def _pv():
@@ -29,17 +38,133 @@ def _pv():
     return pv
 
 
+def _off_screen_requested() -> bool:
+    """``PYVISTA_OFF_SCREEN=true``: the run is headless by request (tests, CI, the CLI)."""
+    return os.environ.get("PYVISTA_OFF_SCREEN", "").strip().lower() in _TRUE
+
+
 def _headless() -> bool:
-    return os.environ.get("PYVISTA_OFF_SCREEN", "").lower() in ("1", "true", "yes") or not os.environ.get("DISPLAY")
+    """Render off screen: requested, or there is no display to open a window on."""
+    return _off_screen_requested() or not os.environ.get("DISPLAY")
+
+
+def _in_kernel() -> bool:
+    """Whether this runs in a Jupyter kernel (JupyterLab, Notebook, VS Code...), not a plain interpreter."""
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        return False
+    shell = get_ipython()
+    return shell is not None and type(shell).__name__ == "ZMQInteractiveShell"
+
+
+def _trame_installed() -> bool:
+    """Whether pyvista's trame backend is installed (``trame-pyvista[jupyter]``), without importing it."""
+    import importlib.util
+    return all(importlib.util.find_spec(m) is not None for m in ("trame_pyvista", "trame_vtk", "anywidget"))
+
+
+def _server_proxy_settings(pv) -> None:
+    """Route the trame views through Jupyter Server (``jupyter-server-proxy``) when it is there.
+
+    The trame server listens on a port of the kernel's machine (127.0.0.1).
+    Through the proxy the view's iframe reaches it at
+    ``/proxy/<port>/index.html`` on JupyterLab's own address and login, so it
+    also works when JupyterLab is reached through a tunnel. The proxy is used
+    when a Jupyter Server started this kernel (it sets ``JPY_SESSION_NAME``)
+    and ``jupyter-server-proxy`` is installed beside it; explicit pyvista
+    settings (``PYVISTA_TRAME_SERVER_PROXY_PREFIX``,
+    ``PYVISTA_TRAME_JUPYTER_MODE``, JupyterHub's prefix) win. Otherwise
+    (e.g. VS Code's kernels) the iframe points at ``localhost:<port>``, which
+    a browser on the same machine reaches. A server with a ``base_url``
+    other than ``/`` needs ``PYVISTA_TRAME_SERVER_PROXY_PREFIX=<base_url>proxy/``.
+    """
+    import importlib.util
+    if any(k in os.environ for k in ("PYVISTA_TRAME_SERVER_PROXY_PREFIX", "PYVISTA_TRAME_JUPYTER_MODE",
+                                     "JUPYTERHUB_SERVICE_PREFIX")):
+        return
+    if "JPY_SESSION_NAME" in os.environ and importlib.util.find_spec("jupyter_server_proxy") is not None:
+        pv.global_theme.trame.server_proxy_enabled = True
+        pv.global_theme.trame.server_proxy_prefix = "/proxy/"
+
+
+def _skip_vtk_wasm() -> None:
+    """Keep trame's VTK.wasm view out of the trame server the views start.
+
+    trame-pyvista's server loads ``trame.widgets.vtklocal`` when it can, and
+    that module's set-up downloads VTK.wasm (tens of MB, from the internet)
+    at every server start until it has it; offline, the failed download
+    prints a traceback into a notebook cell. The wasm view is a rendering
+    mode the workbench does not use (server-side rendering is where picking
+    works), so the module is made unimportable unless something imported it
+    already.
+    """
+    import sys
+    if "trame.widgets.vtklocal" not in sys.modules:
+        sys.modules["trame.widgets.vtklocal"] = None       # `from trame.widgets import vtklocal` -> ImportError
+
+
+def _prefer_egl() -> None:
+    """Without a display, render with EGL directly: VTK's default tries X first and warns in every notebook.
+
+    Only where EGL has a driver (libglvnd's loader and a vendor such as Mesa's,
+    Debian's ``libegl1``); elsewhere VTK keeps its own order (X, EGL, OSMesa).
+    """
+    if os.environ.get("DISPLAY") or "VTK_DEFAULT_OPENGL_WINDOW" in os.environ:
+        return
+    import ctypes.util
+    vendors = [p for d in ("/usr/share/glvnd/egl_vendor.d", "/etc/glvnd/egl_vendor.d")
+               if os.path.isdir(d) for p in os.listdir(d) if p.endswith(".json")]
+    if ctypes.util.find_library("EGL") and vendors:
+        os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
+
+
+def choose_backend() -> str:
+    """The notebook backend :func:`configure` picks by default.
+
+    ``"trame"`` (server-rendered, interactive: rotate, zoom, pick points)
+    inside a Jupyter kernel when trame is installed; ``"static"`` (PNG images)
+    when headless by request (``PYVISTA_OFF_SCREEN=true``), outside a kernel,
+    or without trame.
+    """
+    if _off_screen_requested() or not _in_kernel() or not _trame_installed():
+        return "static"
+    return "trame"
 
 
 def configure(*, window_size: tuple[int, int] = WINDOW_SIZE, backend: str | None = None) -> str:
-    """Set the pyvista theme and notebook backend once; returns the backend used.
+    """Set the pyvista theme, rendering and notebook backend; returns the backend used.
 
-    Headless (``PYVISTA_OFF_SCREEN=true`` or no display) renders off screen and
-    shows static images; otherwise `backend` (default ``"static"``) is used.
+    Parameters
+    ----------
+    window_size : (w, h)
+        Default pixels of a single view (the side-by-side views multiply it).
+    backend : str, optional
+        A pyvista Jupyter backend (``"trame"``, ``"static"``, ...). Default
+        :func:`choose_backend`: ``"trame"`` in a Jupyter kernel (JupyterLab),
+        the only pyvista mode in which mouse picking fires, so
+        :class:`~workbench.viz.LandmarkPicker` works; ``"static"`` images
+        when ``PYVISTA_OFF_SCREEN=true`` (tests, CI) or outside a kernel.
+
+    Returns
+    -------
+    str
+        The backend set, or ``"none"`` when pyvista could not set one (no
+        IPython).
+
+    Notes
+    -----
+    The theme is fixed (white background, one skin colour, smooth shading)
+    so pictures compare across notebooks. Rendering is off screen when
+    requested or without a display (in JupyterLab the trame server renders
+    off screen and streams images to the browser). In the trame backend the
+    views are served through ``jupyter-server-proxy`` when JupyterLab runs
+    the kernel and the proxy is installed, else straight from the trame
+    server's local port.
     """
-    global _configured
+    global _configured, _backend
+    _remember_main_loop()
+    _prefer_egl()
     pv = _pv()
     pv.global_theme.window_size = list(window_size)
     pv.global_theme.background = "white"
@@ -48,13 +173,86 @@ def configure(*, window_size: tuple[int, int] = WINDOW_SIZE, backend: str | None
     pv.global_theme.smooth_shading = True
     if _headless():
         pv.OFF_SCREEN = True
-    chosen = backend or "static"
+    chosen = (backend or choose_backend()).lower()
+    if chosen in TRAME_BACKENDS:
+        _server_proxy_settings(pv)
+        _skip_vtk_wasm()
     try:
         pv.set_jupyter_backend(chosen)
-    except Exception:                      # no notebook environment: backend is irrelevant
-        chosen = "none"
+    except ImportError:
+        if backend is not None and chosen in TRAME_BACKENDS:
+            raise ImportError(f"viz.configure(backend={backend!r}) needs pyvista's trame backend: "
+                              "pip install -e '.[notebook]' (or 'pyvista[jupyter]')") from None
+        chosen = "none"                    # no IPython: no notebook, the backend is irrelevant
     _configured = True
+    _backend = chosen
     return chosen
+
+
+def _remember_main_loop() -> None:
+    """Keep the kernel's event loop (running in the main thread while a cell runs) for :func:`on_main_thread`."""
+    global _main_loop
+    if threading.current_thread() is threading.main_thread():
+        try:
+            _main_loop = asyncio.get_running_loop()
+        except RuntimeError:                       # a plain interpreter: no loop, callbacks run where they are
+            pass
+
+
+def on_main_thread(fn, *, coalesce: bool = False):
+    """Wrap a widget callback that renders so that it runs on the main thread.
+
+    JupyterLab 4 with ipykernel 7 may deliver widget messages on a kernel
+    *subshell* thread, but an off-screen OpenGL context (VTK's EGL / OSMesa
+    render windows) is current in the thread that rendered last: rendering a
+    plotter from another thread gives black pictures, or worse. A call from
+    the main thread runs at once (and so do all calls outside a kernel); a
+    call from another thread is queued on the kernel's event loop, which
+    runs it between cells, and returns None.
+
+    Parameters
+    ----------
+    fn : callable
+    coalesce : bool
+        Keep only the latest queued call (a playing slider skips frames
+        rather than falling behind); else every call runs, in order (buttons).
+    """
+    latest: list = []
+    lock = threading.Lock()
+
+    def run_latest():
+        with lock:
+            call = latest.pop() if latest else None
+            latest.clear()
+        if call is not None:
+            fn(*call[0], **call[1])
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        loop = _main_loop
+        if threading.current_thread() is threading.main_thread() or loop is None or loop.is_closed():
+            return fn(*args, **kwargs)
+        if not coalesce:
+            loop.call_soon_threadsafe(functools.partial(fn, *args, **kwargs))
+            return None
+        with lock:
+            queued = bool(latest)
+            latest[:] = [(args, kwargs)]
+        if not queued:
+            loop.call_soon_threadsafe(run_latest)
+        return None
+
+    return wrapper
+
+
+def current_backend() -> str:
+    """The backend :func:`configure` set (configuring with the defaults first if it has not run)."""
+    if not _configured:
+        configure()
+    return _backend or "none"
+
+
+__all__ += ["choose_backend", "current_backend", "on_main_thread", "TRAME_BACKENDS"]
 
 
 def _faces(F: np.ndarray) -> np.ndarray:
@@ -78,6 +276,7 @@ def skeleton_polydata(skeleton: Skeleton, P: np.ndarray):
 def _plotter(shape=(1, 1), window_size=None, off_screen=None):
     if not _configured:
         configure()
+    _remember_main_loop()
     pv = _pv()
     off = _headless() if off_screen is None else off_screen
     ws = window_size or (WINDOW_SIZE[0] * shape[1], WINDOW_SIZE[1] * shape[0])
@@ -186,6 +385,17 @@ def render_frames(mesh: Mesh, frames_V: np.ndarray, paths: Sequence[str | os.Pat
     return out
 
 
+def _keep_in_depth_range(plotter) -> None:
+    """Fit each camera's near and far planes to what moved (the camera itself stays where it is).
+
+    The clipping range is set at the first render; a character walking
+    towards or away from the camera leaves it and is cut away (the walk's
+    second half vanished) unless it is reset before each frame.
+    """
+    for renderer in plotter.renderers:
+        renderer.ResetCameraClippingRange()
+
+
 def motion_player(mesh: Mesh, frames_V: np.ndarray, *, skeleton: Skeleton | None = None,
                   frames_joints: np.ndarray | None = None, fps: float = 30.0, window_size=(480, 480)):
     """An ipywidgets player (Play + slider) showing posed vertices ``frames_V : (k, n, 3)``.
@@ -216,6 +426,7 @@ def motion_player(mesh: Mesh, frames_V: np.ndarray, *, skeleton: Skeleton | None
             dots.points = frames_joints[i]
         if "Normals" in surface.point_data:             # smooth shading: keep the lighting right
             surface.compute_normals(cell_normals=False, split_vertices=False, inplace=True)
+        _keep_in_depth_range(p)
         p.render()
         img = p.screenshot(return_img=True)
         from PIL import Image
@@ -225,7 +436,7 @@ def motion_player(mesh: Mesh, frames_V: np.ndarray, *, skeleton: Skeleton | None
         image.value = png
         return png
 
-    slider.observe(lambda change: show_frame(change["new"]), names="value")
+    slider.observe(on_main_thread(lambda change: show_frame(change["new"]), coalesce=True), names="value")
     show_frame(0)
     box = widgets.VBox([widgets.HBox([play, slider]), image])
     box.show_frame = show_frame
@@ -818,7 +1029,7 @@ def weights_browser(meshes: Sequence[Mesh], weights: Sequence, names: Sequence[s
         image.value = png
         return png
 
-    dropdown.observe(lambda change: show_bone(change["new"]), names="value")
+    dropdown.observe(on_main_thread(lambda change: show_bone(change["new"]), coalesce=True), names="value")
     show_bone(first)
     box = widgets.VBox([dropdown, image])
     box.show_bone = show_bone
@@ -978,13 +1189,87 @@ def motion_player_side_by_side(meshes: Sequence[Mesh], frames_V: Sequence[np.nda
             if bones is not None:
                 bones.points = Js[i][t]
                 dots.points = Js[i][t]
+        _keep_in_depth_range(p)
         p.render()
         png = _png(p.screenshot(return_img=True))
         image.value = png
         return png
 
-    slider.observe(lambda change: show_frame(change["new"]), names="value")
+    slider.observe(on_main_thread(lambda change: show_frame(change["new"]), coalesce=True), names="value")
     show_frame(0)
     box = widgets.VBox([widgets.HBox([play, slider]), image])
     box.show_frame = show_frame
     return box
+
+
+# ------------------------------------------------------------------ mixed rows (thesis figures)
+def panels_side_by_side(panels: Sequence[dict], *, share_frame: bool = True,
+                        panel_size: tuple[int, int] = (420, 640)):
+    """One row of panels of different kinds: a mesh, overlaid meshes, a heat map.
+
+    The thesis' figures put a source, its target, the two overlaid and an
+    error map in one picture; the other views draw one kind per row.
+
+    Parameters
+    ----------
+    panels : sequence of dict
+        One per panel, with keys
+
+        - ``meshes``: a Mesh, or a sequence of meshes (several are overlaid,
+          :func:`overlay_plotter`, in :data:`OVERLAY_COLORS` order);
+        - ``values`` (optional): ``(n,)`` floats on the (single) mesh, drawn as a
+          heat map (:func:`scalar_plotter`; computed elsewhere), with optional
+          ``clim``, ``cmap`` and ``scalar_bar_title``;
+        - ``labels`` (optional): the overlaid meshes' names, in their colours;
+        - ``opacity`` (optional): of the meshes (default 1, overlays 0.6);
+        - ``title`` (optional).
+    share_frame : bool
+        One camera framing every panel's meshes (sizes and positions compare);
+        else each panel frames its own.
+    panel_size : (w, h)
+        Pixels per panel.
+
+    Returns
+    -------
+    pyvista.Plotter
+        Shape ``(1, len(panels))``.
+    """
+    what = "panels_side_by_side"
+    n = len(panels)
+    if n == 0:
+        raise WorkbenchError(f"{what}: no panels")
+    norm = []
+    for i, panel in enumerate(panels):
+        if not isinstance(panel, dict) or "meshes" not in panel:
+            raise WorkbenchError(f"{what}: panel {i} must be a dict with 'meshes'")
+        unknown = set(panel) - {"meshes", "values", "labels", "opacity", "title", "clim", "cmap", "scalar_bar_title"}
+        if unknown:
+            raise WorkbenchError(f"{what}: panel {i}: unknown key(s) {sorted(unknown)}")
+        meshes = [panel["meshes"]] if isinstance(panel["meshes"], Mesh) else list(panel["meshes"])
+        if not meshes or not all(isinstance(m, Mesh) for m in meshes):
+            raise WorkbenchError(f"{what}: panel {i}: 'meshes' must be a Mesh or a non-empty sequence of meshes")
+        values = panel.get("values")
+        if values is not None:
+            if len(meshes) != 1:
+                raise WorkbenchError(f"{what}: panel {i}: values need exactly one mesh, got {len(meshes)}")
+            values = _check_values(meshes[0], values, f"{what}: panel {i}")
+        norm.append((meshes, values, panel))
+    shared = _union_bounds([m for ms, _, _ in norm for m in ms]) if share_frame else None
+    p = _plotter(shape=(1, n), window_size=(panel_size[0] * n, panel_size[1]))
+    for i, (meshes, values, panel) in enumerate(norm):
+        p.subplot(0, i)
+        bounds = shared if shared is not None else _union_bounds(meshes)
+        if values is not None:
+            scalar_plotter(meshes[0], values, clim=panel.get("clim"), cmap=panel.get("cmap", "YlOrRd"),
+                           scalar_bar_title=panel.get("scalar_bar_title", "value"), plotter=p, bounds=bounds)
+        elif len(meshes) > 1:
+            overlay_plotter(meshes, labels=panel.get("labels"), opacity=panel.get("opacity", 0.6), plotter=p,
+                            bounds=bounds)
+        else:
+            mesh_plotter(meshes[0], opacity=panel.get("opacity", 1.0), plotter=p, bounds=bounds)
+        if panel.get("title"):
+            _panel_title(p, str(panel["title"]), font_size=11)
+    return p
+
+
+__all__ += ["panels_side_by_side"]
