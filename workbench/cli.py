@@ -12,6 +12,11 @@
                                    the correspondence benchmark: tables and plots in reports/
 ``workbench experiments transfer [--out reports] [--skin ...] [--orientation fit none]``
                                    skeleton, skin and motion against the variants' true rigs
+``workbench experiments timing | figures | all``
+                                   timing vs vertices (thesis Fig. 6.9, 6.20), the thesis' figures,
+                                   everything + reports/index.md
+``workbench batch --source SRC.dae --targets DIR --out DIR [--scheduler ADDRESS] [--workers 2]``
+                                   one source onto many targets on Dask distributed
 ``workbench experiments solvers [--sizes ...]``
                                    factorisations and L-BFGS vs the direct solve, per size
 """
@@ -273,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", required=True, help="output folder")
     export.set_defaults(func=_cmd_export)
 
+    from .batch import add_batch_parser
+    add_batch_parser(sub)
+
     exp = sub.add_parser("experiments", help="benchmarks that write tables and plots into reports/")
     esub = exp.add_subparsers(dest="experiment", required=True)
     from .experiments.correspondence import METHODS
@@ -297,6 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     trb.add_argument("--n-landmarks", type=int, default=60)
     trb.add_argument("--seed", type=int, default=0)
     trb.set_defaults(func=_cmd_transfer_benchmark)
+    from .experiments.figures import add_figures_parser
+    from .experiments.report_index import add_all_parser
+    from .experiments.timing import add_timing_parser
+    add_timing_parser(esub)
+    add_figures_parser(esub)
+    add_all_parser(esub)
     sol = esub.add_parser("solvers", help="factorisations, and L-BFGS against the direct solve, per size")
     sol.add_argument("--out", default="reports")
     sol.add_argument("--sizes", nargs="+", type=int, default=[5000, 13380, 53514])
