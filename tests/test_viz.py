@@ -146,3 +146,35 @@ def test_motion_player_side_by_side_changes_image(posed, bigger):
         player.show_frame(30)
     with pytest.raises(WorkbenchError, match="same number of frames"):
         views.motion_player_side_by_side([c.mesh, bigger], [P, P[:4]])
+
+
+def test_energy_monitor_draws_the_reported_history():
+    from workbench import progress
+    with viz.energy_monitor(display=False) as m:
+        first = m.widget.value
+        for k, e in enumerate([10.0, 3.0, 1.0]):
+            progress.report("fitting", k, 5, e)
+        progress.report("fairing", 0, 5, 2.0)
+    assert m.history == {"fitting": [10.0, 3.0, 1.0], "fairing": [2.0]}
+    assert m.widget.value[:4] == b"\x89PNG" and m.widget.value != first
+    progress.report("fitting", 3, 5, 0.5)             # after the block: no longer listening
+    assert m.history["fitting"] == [10.0, 3.0, 1.0]
+
+
+def test_stages_report_every_outer_iteration():
+    import numpy as np
+    from workbench import progress
+    from workbench.assets.synthetic import synthetic_character
+    from workbench.model import Landmarks, SurfacePoint
+    from workbench.pipeline import correspond
+    c = synthetic_character()
+    t = c.mesh.with_vertices(c.mesh.V * 1.1)
+    idx = np.linspace(0, c.mesh.n_vertices - 1, 50).astype(int)
+    lm = Landmarks([SurfacePoint.at_vertex(c.mesh, int(i)) for i in idx],
+                   [SurfacePoint.at_vertex(t, int(i)) for i in idx])
+    seen = []
+    with progress.listen(lambda *a: seen.append(a)):
+        r = correspond(c.mesh, t, lm, cache=False)
+    fit = [e for s, _, _, e in seen if s == "fitting"]
+    fair = [e for s, _, _, e in seen if s == "fairing"]
+    assert np.allclose(fit, r.fitting.energy) and np.allclose(fair, r.fairing.energy)

@@ -178,6 +178,8 @@ class Fairing(Stage):
         energies, motions, gaps, infos = [], [], [], []
         R_prev = T @ X                                           # (K, 3) mean landmark positions
         factor = None
+        from .. import progress
+        pbar = progress.bar("fairing", p.max_iterations)
         for it in range(p.max_iterations):
             energy = fixed + Q.least_squares(T, R_prev, weights=np.full(K, p.lambda3 / K), name="landmark stay")
             if p.form == "flow":
@@ -201,8 +203,12 @@ class Fairing(Stage):
             gaps.append(float(np.sqrt(np.mean(np.sum((D @ X_new) ** 2, axis=1)))))
             infos.append(info)
             X, R_prev = X_new, R_new
+            progress.report("fairing", it, p.max_iterations, energies[-1])
+            pbar.update(1)
+            pbar.set_postfix(energy=f"{energies[-1]:.4g}")
             if motions[-1] < p.tol:
                 break
+        pbar.close()
         Vs, Vt = norm.undo(X[:ns]), norm.undo(X[ns:])
         return FairingResult(
             faired_source=dataclasses.replace(source.with_vertices(Vs), name=f"B_s({source.name})"),

@@ -203,11 +203,14 @@ class Fitting(Stage):
         it = 0
         landmark_term = Q.least_squares(S_n, R_t, weights=np.full(K, p.mu3 / K), name="landmarks")
         w_closest = np.full(n, p.mu2 / n)
+        from .. import progress
+        total = len(p.anneal) * p.max_iterations
+        pbar = progress.bar("fitting", total)
         for stage_k, factor_k in enumerate(p.anneal):
             mu1 = p.mu1 * factor_k
             factor = None
             fixed = None
-            for _ in range(p.max_iterations):
+            for _k in range(p.max_iterations):
                 cp = query.query(X[:n])
                 distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
                 if p.regularizer == "deformation":
@@ -241,9 +244,14 @@ class Fitting(Stage):
                 infos.append(info)
                 moved = float(np.linalg.norm(X_new[:n] - X[:n], axis=1).max())
                 X = X_new
+                progress.report("fitting", it, total, energies[-1])
+                pbar.update(1)
+                pbar.set_postfix(stiffness=f"{mu1:.3g}", energy=f"{energies[-1]:.4g}")
                 it += 1
                 if moved < p.tol:
+                    pbar.update(p.max_iterations - 1 - _k)
                     break
+        pbar.close()
         X = X[:n]
         cp = query.query(X)
         distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)

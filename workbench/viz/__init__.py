@@ -22,3 +22,6 @@ from .views import (CATEGORY_COLORS, REFERENCE_COLOR, motion_player_side_by_side
 
 __all__ += ["skeleton_side_by_side", "weights_side_by_side", "weights_browser", "poses_side_by_side",
             "motion_player_side_by_side", "CATEGORY_COLORS", "REFERENCE_COLOR"]
+from .views import EnergyMonitor, energy_monitor  # noqa: E402
+
+__all__ += ["energy_monitor", "EnergyMonitor"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import functools
 import io
 import os
@@ -1273,3 +1274,72 @@ def panels_side_by_side(panels: Sequence[dict], *, share_frame: bool = True,
 
 
 __all__ += ["panels_side_by_side"]
+
+
+class EnergyMonitor:
+    """The live energy history of :func:`energy_monitor`: ``.history`` (stage -> energies), ``.widget``."""
+
+    def __init__(self, widget, width: int, height: int):
+        self.widget = widget
+        self.history: dict = {}
+        self._size = (width, height)
+
+    def __call__(self, stage: str, iteration: int, total: int, energy: float) -> None:
+        self.history.setdefault(stage, []).append(energy)
+        self.widget.value = self.png()
+
+    def png(self) -> bytes:
+        """The current plot as PNG bytes: energy per outer iteration, one panel per stage, log scale."""
+        import matplotlib
+        matplotlib.use("Agg", force=False)
+        from matplotlib.figure import Figure
+
+        w, h = self._size
+        fig = Figure(figsize=(w / 100, h / 100), dpi=100)
+        stages = list(self.history) or ["waiting"]
+        for k, stage in enumerate(stages):
+            ax = fig.add_subplot(1, len(stages), k + 1)
+            e = np.asarray(self.history.get(stage, []), dtype=np.float64)
+            if len(e):
+                ax.semilogy(np.arange(len(e)), np.maximum(e, 1e-300), "o-", ms=3)
+                ax.set_title(f"{stage}: {len(e)} iterations, E = {e[-1]:.4g}", fontsize=9)
+            ax.set_xlabel("outer iteration", fontsize=8)
+            ax.tick_params(labelsize=7)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        return buf.getvalue()
+
+
+@contextlib.contextmanager
+def energy_monitor(*, width: int = 640, height: int = 240, display: bool = True):
+    """Draw the energy of every outer iteration of fairing and fitting while they run (``with`` block).
+
+    Subscribes to :mod:`workbench.progress` for the block; each report redraws
+    a small log-scale plot into an ipywidgets Image shown in the cell. Stages
+    that come from the cache report nothing.
+
+    Yields
+    ------
+    EnergyMonitor
+        ``.history`` maps a stage's name to its energies (a list of float), ``.widget`` the image.
+
+    Examples
+    --------
+    >>> from workbench import progress
+    >>> with energy_monitor(display=False) as m:
+    ...     progress.report("fitting", 0, 5, 2.0)
+    >>> m.history
+    {'fitting': [2.0]}
+    """
+    import ipywidgets as widgets
+
+    from .. import progress
+
+    monitor = EnergyMonitor(widgets.Image(format="png", width=width, height=height), width, height)
+    monitor.widget.value = monitor.png()
+    if display:
+        from IPython.display import display as show
+        show(monitor.widget)
+    with progress.listen(monitor):      # the stages run in the cell's thread: update the widget directly
+        yield monitor
