@@ -284,9 +284,11 @@ def open_and_run_all(page, lab: Lab, notebook: str, shots: Path) -> None:
     print(f"{notebook}: Run All Cells took {time.monotonic() - t0:.1f} s")
 
 
-def cell_with(page, code: str):
-    """The code cell whose input contains `code`."""
+def cell_with(page, code: str, *, last: bool = False):
+    """The code cell whose input contains `code` (the last of several with ``last=True``)."""
     cell = page.locator(".jp-Notebook .jp-CodeCell").filter(has=page.locator(".jp-InputArea", has_text=code))
+    if last and cell.count() > 1:
+        return cell.last
     assert cell.count() == 1, f"expected one cell with {code!r}, found {cell.count()}"
     return cell
 
@@ -515,7 +517,7 @@ def test_pick_landmarks_with_the_mouse_in_jupyterlab(lab, page, tmp_path):
 def test_motion_notebook_plays_frames(lab, page, tmp_path):
     t_start = time.monotonic()
     open_and_run_all(page, lab, "07_motion.ipynb", tmp_path)
-    cell = cell_with(page, "motion_player_side_by_side(")
+    cell = cell_with(page, "motion_player_side_by_side(", last=True)     # the player cell, after the fps one
     picture = cell.locator(".widget-image").first
     picture.wait_for(state="visible")
     picture.scroll_into_view_if_needed()
