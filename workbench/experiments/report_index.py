@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import os
-import platform
 import time
 import traceback
 from dataclasses import dataclass
@@ -106,34 +105,9 @@ _REPORT_SUFFIXES = (".md", ".csv", ".png", ".json")
 
 
 def machine_facts() -> dict:
-    """CPU, cores, RAM, Python, platform and the versions of the libraries the results depend on."""
-    import importlib.metadata as md
-
-    facts = {"cpu": platform.processor() or platform.machine(), "cores": str(os.cpu_count())}
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    facts["cpu"] = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemTotal:"):
-                    facts["RAM"] = f"{int(line.split()[1]) / 2**20:.1f} GiB"
-    except OSError:
-        pass
-    facts["python"] = platform.python_version()
-    facts["platform"] = platform.platform()
-    for name in ("numpy", "scipy", "nlopt", "libigl", "scikit-sparse", "pandas", "trimesh", "pyvista", "vtk",
-                 "dask", "distributed"):
-        try:
-            facts[name] = md.version(name)
-        except md.PackageNotFoundError:
-            facts[name] = "not installed"
-    return facts
+    """CPU, cores, RAM, Python, platform and library versions (:func:`workbench.experiments.timing.machine_facts`)."""
+    from .timing import machine_facts as facts
+    return facts()
 
 
 def _when(path: Path) -> str:

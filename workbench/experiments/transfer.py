@@ -179,9 +179,10 @@ def _markdown(df: pd.DataFrame, summary: pd.DataFrame, machine: str) -> str:
 
 
 def _machine() -> str:
-    import os
-    import platform
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    from .timing import machine_facts
+    f = machine_facts()
+    return ", ".join(f"{k} {f[k]}" for k in ("cpu", "cores", "RAM", "python", "numpy", "scipy", "nlopt", "libigl")
+                     if k in f)
 
 
 def run_benchmark(*, out: str | Path = "reports", shapes=None, remeshes=("decimate", "topology"),
