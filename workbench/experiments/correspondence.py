@@ -181,8 +181,6 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
 
 
 def _plot_curves(curves: dict, path: Path) -> None:
-    import io
-
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -202,9 +200,5 @@ def _plot_curves(curves: dict, path: Path) -> None:
     for row in axes:
         row[0].set_ylabel("% of vertices below")
     axes.ravel()[len(keys) - 1].legend(fontsize=7)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    with atomic_write(path, "wb") as fh:
-        fh.write(buf.getvalue())
+    from .tables import save_figure
+    save_figure(fig, path)

@@ -896,12 +896,8 @@ def _plot(runs: pd.DataFrame, columns: list, title: str, path: Path) -> None:
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="best", title="curve (fitted slope a: t ~ n^a)", title_fontsize=7)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    with atomic_write(path, "wb") as fh:
-        fh.write(buf.getvalue())
+    from .tables import save_figure
+    save_figure(fig, path)
 
 
 # ------------------------------------------------------------------ the experiment
