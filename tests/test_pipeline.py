@@ -109,3 +109,24 @@ def test_bad_meshes_are_refused_or_cleaned(pair):
     res = correspond(p.source, extra, lm, cache=False)
     assert np.all(np.isfinite(res.new_source.V))
     assert np.linalg.norm(res.new_source.V - 1e3, axis=1).min() > 100
+
+
+def test_symmetric_closest_points_beat_the_one_way_ones(pair):
+    p, lm = pair
+    default = correspond(p.source, p.target, lm, cache=False)
+    one_way = correspond(p.source, p.target, lm, cache=False, symmetric=0.0)
+    e = {k: correspondence_errors(r.new_source.V, p.truth, p.height)
+         for k, r in (("default", default), ("one_way", one_way))}
+    assert e["default"]["mean"] < e["one_way"]["mean"]          # measured 0.144 vs 0.153 %
+    assert e["default"]["p95"] < e["one_way"]["p95"]            # 0.439 vs 0.462 %
+
+
+def test_automatic_landmarks_are_trusted_less_unless_mu3_is_given():
+    from workbench.pipeline import AUTO_LANDMARK_MU3
+    pipe = Pipeline(cache=False)
+    assert pipe.fitting.params.mu3 == 10.0 and pipe.fitting_auto.params.mu3 == AUTO_LANDMARK_MU3
+    assert pipe.fitting_auto.params.anneal == pipe.fitting.params.anneal
+    given = Pipeline(cache=False, mu3=3.0)
+    assert given.fitting.params.mu3 == given.fitting_auto.params.mu3 == 3.0
+    by_stage = Pipeline(cache=False, fitting={"mu3": 50.0})
+    assert by_stage.fitting_auto.params.mu3 == 50.0

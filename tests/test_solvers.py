@@ -275,3 +275,64 @@ def test_preconditioned_lbfgs_on_the_makehuman_body():
     _, pre = minimize_lbfgs(energy.value_and_gradient, X0, preconditioner=factorize(operator))
     assert pre.converged and pre.evaluations < 100
     assert abs(pre.energy - direct.energy) < 1e-8 * direct.energy
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_exactly_preconditioned_quadratic_needs_no_solve_per_evaluation(method, fairing):
+    energy, operator, X0 = fairing
+    X_d, direct = solve_direct(energy)
+    factor = factorize(energy.A, method=method)
+    assert factor.A is energy.A                             # the very matrix: the closed form applies
+    X, info = minimize_lbfgs(energy, X0, preconditioner=factor, stage="fitting")
+    assert info.converged and info.evaluations <= 5        # the Hessian in Y = R X is 2 I
+    assert abs(energy.value(X) - direct.energy) < 1e-9 * abs(direct.energy)
+    assert abs(info.energy - direct.energy) < 1e-7 * abs(direct.energy)   # the closed form's constant
+    assert np.abs(X - X_d).max() < 1e-6 * np.ptp(X_d)
+    # restarting from the result reuses its Y; from a changed copy it must not
+    _, again = minimize_lbfgs(energy, X, preconditioner=factor)
+    assert np.isclose(again.energies[0], energy.value(X), rtol=1e-9)
+    X_moved = X + 0.01
+    _, moved = minimize_lbfgs(energy, X_moved, preconditioner=factor)
+    assert np.isclose(moved.energies[0], energy.value(X_moved), rtol=1e-9)
+    assert abs(moved.energy - direct.energy) < 1e-7 * abs(direct.energy)
+    # another matrix: the energy is evaluated through the change of variables, as for a callable
+    other = factorize(operator, method=method)
+    _, via_object = minimize_lbfgs(energy, X0, preconditioner=other)
+    _, via_callable = minimize_lbfgs(energy.value_and_gradient, X0, preconditioner=other)
+    assert via_object.evaluations == via_callable.evaluations > 5
+    assert via_object.energy == via_callable.energy
+    with pytest.raises(WorkbenchError, match="X0 of shape"):
+        minimize_lbfgs(energy, X0[:, :2], preconditioner=factor)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_refactorized_solves_the_new_matrix(method):
+    A = random_spd(300, seed=3)
+    f = factorize(A, method=method)
+    A2 = A.copy()
+    A2.data = A2.data * np.random.default_rng(1).uniform(0.5, 2.0, A2.nnz)
+    A2 = ((A2 + A2.T) * 0.5 + sp.identity(300) * 10).tocsr()        # same pattern, other values
+    g = f.refactorized(A2)
+    B = np.random.default_rng(2).normal(size=(300, 3))
+    assert g.method == method and g.A is A2
+    assert np.allclose(A2 @ g.solve(B), B, atol=1e-9)
+    assert np.allclose(A @ f.solve(B), B, atol=1e-9)            # the first factor is untouched
+    R = g.apply_R(np.eye(300))
+    assert np.allclose(R.T @ R, A2.toarray(), atol=1e-9)
+    with pytest.raises(WorkbenchError, match="not positive definite|singular"):
+        f.refactorized((A2 - 100 * sp.identity(300)).tocsr())
+
+
+def test_with_linear_part_keeps_the_operator_and_moves_the_targets():
+    S = sp.identity(4, format="csr")
+    E = QuadraticEnergy.least_squares(S, np.zeros((4, 3)), weights=np.full(4, 2.0), name="closest")
+    T = np.arange(12.0).reshape(4, 3)
+    fresh = QuadraticEnergy.least_squares(S, T, weights=np.full(4, 2.0), name="closest")
+    moved = E.with_linear_part(fresh.B, fresh.c, terms=fresh.terms)
+    assert moved.A is E.A and moved.name == "closest"
+    X = np.random.default_rng(0).normal(size=(4, 3))
+    assert np.isclose(moved.value(X), fresh.value(X)) and np.allclose(moved.gradient(X), fresh.gradient(X))
+    with pytest.raises(WorkbenchError, match="B of shape"):
+        E.with_linear_part(np.zeros((3, 3)), 0.0, terms=fresh.terms)
+    with pytest.raises(WorkbenchError, match="non-finite"):
+        E.with_linear_part(np.full((4, 3), np.nan), 0.0, terms=fresh.terms)

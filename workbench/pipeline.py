@@ -24,7 +24,15 @@ from .stages.correspondence import FinalModel, FinalModelParams, FinalModelResul
 from .stages.fairing import Fairing, FairingParams, FairingResult
 from .stages.fitting import Fitting, FittingParams, FittingResult
 
-__all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams"]
+__all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams",
+           "AUTO_LANDMARK_MU3"]
+
+#: The fitting's landmark weight for automatic landmarks (when ``mu3`` is not given).
+#: They are good to about 0.7 % of the height (median, benchmark pairs), so they place
+#: the alignment and the fairing but should not hold the fit: on three benchmark pairs
+#: mu3 = 10 / 1 / 0.1 / 0.01 gave 0.44 / 0.41 / 0.29 / 0.19 % mean error (child),
+#: 0.37 / 0.34 / 0.27 / 0.29 (short thin woman), 0.34 / 0.29 / 0.24 / 0.25 (tall heavy man).
+AUTO_LANDMARK_MU3 = 0.1
 
 
 @dataclass(frozen=True)
@@ -118,6 +126,9 @@ class Pipeline:
         self.alignment = Alignment(AlignmentParams(**routed["alignment"]), cache=cache)
         self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
         self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
+        # automatic landmarks are estimates: the fit trusts them less unless told otherwise
+        self.fitting_auto = self.fitting if "mu3" in routed["fitting"] else Fitting(
+            dataclasses.replace(self.fitting.params, mu3=AUTO_LANDMARK_MU3), cache=cache)
         self.final = FinalModel(FinalModelParams(**routed["final"]), cache=cache)
 
     def _landmarks(self, landmarks, source: Mesh, target: Mesh) -> tuple[Landmarks, dict]:
@@ -157,7 +168,8 @@ class Pipeline:
         rows.append(row)
         fa, row = self._timed(self.fairing, "fairing", al.aligned, target, lm)
         rows.append(row)
-        fi, row = self._timed(self.fitting, "fitting", fa.faired_source, fa.faired_target, lm, al.aligned)
+        fitting = self.fitting_auto if isinstance(landmarks, str) and landmarks == "auto" else self.fitting
+        fi, row = self._timed(fitting, "fitting", fa.faired_source, fa.faired_target, lm, al.aligned)
         rows.append(row)
         fm, row = self._timed(self.final, "final model", fi.fitted, fa.faired_target, target)
         rows.append(row)

@@ -72,7 +72,8 @@ def _sparse_square(A, what: str) -> sp.csr_matrix:
         A = np.asarray(A, dtype=np.float64)
         if A.ndim != 2:
             raise WorkbenchError(f"{what}: expected a square matrix, got shape {A.shape}")
-    A = sp.csr_matrix(A, dtype=np.float64)
+    if not (type(A) is sp.csr_matrix and A.dtype == np.float64):      # keep the very object when it is one
+        A = sp.csr_matrix(A, dtype=np.float64)
     if A.shape[0] != A.shape[1]:
         raise WorkbenchError(f"{what}: expected a square matrix, got shape {A.shape}")
     if not np.all(np.isfinite(A.data)):
@@ -315,6 +316,25 @@ class QuadraticEnergy:
         return QuadraticEnergy(self.A + other.A, self.B + other.B, self.c + other.c, name=name,
                                terms=self.terms + other.terms)
 
+    def with_linear_part(self, B, c: float, *, terms: tuple, name: str | None = None) -> "QuadraticEnergy":
+        """The energy with the same operator ``A`` (not re-checked), a new ``B``, ``c`` and terms.
+
+        For outer iterations that only move targets (closest points, previous
+        iterates): the terms must expand to this ``A``, which the caller vouches
+        for; keeping the very same ``A`` object lets :func:`minimize_lbfgs`
+        recognise a preconditioner made from it.
+        """
+        new = object.__new__(QuadraticEnergy)
+        B = np.asarray(B, dtype=np.float64)
+        if B.shape != self.B.shape:
+            raise WorkbenchError(f"{self.name or 'energy'}: expected B of shape {self.B.shape}, got {B.shape}")
+        if not np.all(np.isfinite(B)) or not np.isfinite(c):
+            raise WorkbenchError(f"{self.name or 'energy'}: non-finite linear part")
+        for key, value in (("A", self.A), ("B", _frozen(B)), ("c", float(c)),
+                           ("name", self.name if name is None else name), ("terms", tuple(terms))):
+            object.__setattr__(new, key, value)
+        return new
+
     def scaled(self, weight: float) -> "QuadraticEnergy":
         """``weight * E`` (``weight >= 0``)."""
         weight = float(weight)
@@ -357,6 +377,16 @@ class Factor:
 
     def __repr__(self) -> str:
         return f"Factor(method={self.method!r}, n={self.n}, seconds={self.seconds:.3f})"
+
+    @property
+    def A(self) -> sp.csr_matrix:
+        """The factorised matrix."""
+        return self._A
+
+    def refactorized(self, A) -> "Factor":
+        """A factor of `A`, which has this matrix's sparsity pattern: CHOLMOD reuses the
+        ordering and symbolic analysis (only the numeric factorisation is redone)."""
+        return factorize(A, method=self.method)
 
     def _check(self, X, what: str) -> tuple[np.ndarray, bool]:
         X = np.asarray(X, dtype=np.float64)
@@ -408,11 +438,31 @@ class _CholmodFactor(Factor):
         except CholmodError as exc:
             raise WorkbenchError(f"factorize: the matrix is not positive definite ({exc}); "
                                  "add a term that pins the null space (e.g. a mass or landmark term)") from None
+        self._setup(A, factor, start)
+
+    def _setup(self, A, factor, start):
         D = factor.D()                               # simplicial mode: the factor is L D L^T
         seconds = time.perf_counter() - start
         _check_pivots(D)
         self._cholmod = factor
-        super().__init__(A, factor.P(), D, seconds)
+        Factor.__init__(self, A, factor.P(), D, seconds)
+
+    def refactorized(self, A) -> "Factor":
+        from sksparse.cholmod import CholmodError
+        A = _sparse_square(A, "refactorized")
+        if A.shape != self._A.shape or A.nnz != self._A.nnz:
+            return factorize(A, method="cholmod")
+        start = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                factor = self._cholmod.cholesky(sp.csc_matrix(A))
+        except CholmodError as exc:
+            raise WorkbenchError(f"factorize: the matrix is not positive definite ({exc}); "
+                                 "add a term that pins the null space (e.g. a mass or landmark term)") from None
+        new = object.__new__(_CholmodFactor)
+        new._setup(A, factor, start)
+        return new
 
     def solve(self, B) -> np.ndarray:
         """``(n, d)``: ``A^-1 B`` (CHOLMOD's own solve)."""
@@ -692,6 +742,21 @@ def change_of_variables(value_and_gradient: Callable, factor: Factor) -> Callabl
     return in_y
 
 
+def _quadratic_in_y(energy: QuadraticEnergy, factor: Factor) -> Callable:
+    """``E`` in ``Y = R X`` when ``factor`` factorises ``energy.A`` itself: ``||Y - R^-T B||^2 + E*``.
+
+    ``tr(X^T A X) = ||Y||^2`` exactly, so value and gradient (``2 (Y - R^-T B)``)
+    need no solve per evaluation; ``E* = c - ||R^-T B||^2`` is only a constant.
+    """
+    Bt = factor.solve_Rt(energy.B)
+    floor = energy.c - float(np.einsum("ij,ij->", Bt, Bt))
+
+    def in_y(Y):
+        D = Y - Bt
+        return float(np.einsum("ij,ij->", D, D)) + floor, 2.0 * D
+    return in_y
+
+
 class _Tracker:
     """Wraps the objective for nlopt: records energies and the best point, refuses NaN."""
 
@@ -759,8 +824,12 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
 
     Parameters
     ----------
-    value_and_gradient : callable
+    value_and_gradient : callable or QuadraticEnergy
         ``X (n, d) -> (float, (n, d))``: the energy and its analytic gradient.
+        A :class:`QuadraticEnergy` whose ``A`` is the very matrix `preconditioner`
+        factorises is evaluated in closed form in the preconditioned variables
+        (``||Y - R^-T B||^2`` plus a constant: no solve per evaluation, only one
+        to map the result back), which is what the fitting's outer iterations use.
     X0 : (n, d) array_like of float
         Starting point (not modified).
     preconditioner : Factor, keyword-only, optional
@@ -807,6 +876,8 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
     (True, True)
     """
     X0 = np.array(X0, dtype=np.float64)
+    memo = getattr(preconditioner, "_last", None)            # X0 = the last solve's result: its Y is known
+    known_y = memo[1] if memo is not None and memo[0].shape == X0.shape and np.array_equal(memo[0], X0) else None
     if X0.ndim != 2 or X0.size == 0:
         raise WorkbenchError(f"{stage}: X0: expected shape (n, d), got {X0.shape}")
     if not np.all(np.isfinite(X0)):
@@ -814,10 +885,21 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
     if preconditioner is not None and preconditioner.n != X0.shape[0]:
         raise WorkbenchError(f"{stage}: preconditioner of size {preconditioner.n} for X0 of {X0.shape[0]} rows")
     start = time.perf_counter()
+    quadratic = isinstance(value_and_gradient, QuadraticEnergy)
+    if quadratic and value_and_gradient.B.shape != X0.shape:
+        raise WorkbenchError(f"{stage}: X0 of shape {X0.shape} for an energy of shape {value_and_gradient.B.shape}")
     if preconditioner is None:
-        objective, back, z0 = value_and_gradient, (lambda Z: Z), X0
+        objective = value_and_gradient.value_and_gradient if quadratic else value_and_gradient
+        back, z0 = (lambda Z: Z), X0
         method = "lbfgs"
+    elif quadratic and preconditioner.A is value_and_gradient.A:
+        objective = _quadratic_in_y(value_and_gradient, preconditioner)
+        back = preconditioner.solve_R
+        z0 = known_y if known_y is not None else preconditioner.apply_R(X0)
+        method = f"lbfgs+{preconditioner.method}"
     else:
+        if quadratic:
+            value_and_gradient = value_and_gradient.value_and_gradient
         objective = change_of_variables(value_and_gradient, preconditioner)
         back, z0 = preconditioner.solve_R, preconditioner.apply_R(X0)
         method = f"lbfgs+{preconditioner.method}"
@@ -841,6 +923,9 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
     X = np.array(back(tracker.best_z.reshape(X0.shape)))
     if not np.all(np.isfinite(X)):
         raise WorkbenchError(f"{stage}: non-finite solution at iteration {tracker.improvements}")
+    if preconditioner is not None:
+        # an outer iteration restarting from this X need not map it into Y again (one solve saved)
+        preconditioner._last = (X.copy(), tracker.best_z.reshape(X0.shape).copy())
     converged = result in _CONVERGED or result in (nlopt.FAILURE, nlopt.ROUNDOFF_LIMITED)
     info = SolveInfo(stage=stage, method=method, energy=tracker.best, iterations=tracker.improvements,
                      evaluations=len(tracker.energies), seconds=time.perf_counter() - start,

@@ -120,7 +120,9 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
         t1 = time.perf_counter()
         stage_seconds = {}
         if method == "workbench":
-            res = correspond(pair.source, pair.target, lm, cache=cache)
+            from ..pipeline import AUTO_LANDMARK_MU3
+            weight = {"mu3": AUTO_LANDMARK_MU3} if landmarks == "auto" else {}   # as correspond(.., "auto")
+            res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
             X = res.new_source.V
             stage_seconds = {f"s_{r.stage.split(' ')[0]}": r.seconds for r in res.timings.itertuples()}
         else:

@@ -9,6 +9,13 @@ iteration, libigl AABB tree) and ``rbar^t`` the target landmarks on B_t.
 For fixed ``c`` the energy is quadratic with a constant operator, so one
 factorisation serves every outer iteration.
 
+By default ``c_i`` is symmetric (``symmetric > 0``, :func:`symmetric_targets`):
+the closest point blended with the target vertices whose nearest source
+vertex is ``x_i``, so that a part of the target no source vertex lands on
+(a finger) still pulls the nearest source part towards it; ``symmetric=0`` is
+the thesis' one-way closest point. The blend keeps the term's weight, so the
+operator, and its factorisation, stay the same.
+
 ``rotate_laplacian=True`` rotates each ``delta_i`` by the best
 rotation of vertex ``i``'s one-ring from B_s to the current ``x`` (the local
 step of as-rigid-as-possible deformation) before each solve. The linear
@@ -57,8 +64,12 @@ class FittingParams:
     mu2 : float
         Closest-point attraction (1).
     mu3 : float
-        Landmark attraction (thesis: 10; default 100, which the benchmark measured
-        better: 0.26 -> 0.21 % mean error on the tall heavy man).
+        Landmark attraction (thesis: 10). With one-way closest points the benchmark
+        had measured 100 better (0.26 -> 0.21 % mean error on the tall heavy man);
+        with the symmetric ones 10 is as good or better (0.073 vs 0.073 %, 0.28 vs
+        0.28 % p95 on three pairs), so the thesis' value is back.
+        :func:`workbench.correspond` lowers it to ``AUTO_LANDMARK_MU3`` for
+        automatic landmarks unless it is given.
     preset : {"elastiface", "thesis"}
     rotate_laplacian : bool
         Rotate the Laplacian coordinates by each one-ring's best rotation (see module docstring).
@@ -70,22 +81,36 @@ class FittingParams:
         Cap on outer iterations per schedule entry (closest points recomputed each; thesis: 2-3).
     tol : float
         Stop when no vertex moved more than ``tol`` (units of sqrt(area)).
+    distance_rtol : float
+        Also leave a schedule entry (after two solves) when the mean distance to B_t
+        fell by less than this fraction in an outer iteration; 0 (default) runs
+        every entry to ``max_iterations``: 0.005 saved 10-25 % of the time and cost
+        up to 0.06 points of p95 error on the benchmark's pairs.
     solver : {"lbfgs", "direct"}
+    symmetric : float
+        Weight of the backward closest points (target vertex -> nearest source
+        vertex) against the forward ones, 0 for the thesis' one-way closest points;
+        see :func:`symmetric_targets`. One-way closest points let a source finger
+        sit on the wrong target finger with nothing pulling towards the empty one;
+        measured on the short thin woman (true landmarks): 0.233 -> 0.093 % mean
+        error, 0.93 -> 0.28 % p95 (the ring and little fingers had swapped).
     """
 
     mu1: float = 1.0
     mu2: float = 1.0
-    mu3: float = 100.0
+    mu3: float = 10.0
     regularizer: str = "deformation"
     preset: str = "elastiface"
     rotate_laplacian: bool = False
     anneal: tuple = (1.0, 0.1, 0.01, 0.001, 0.0001)
     max_iterations: int = 10
     tol: float = 1e-4
+    distance_rtol: float = 0.0
     solver: str = "lbfgs"
+    symmetric: float = 2.0
 
     def __post_init__(self):
-        for name in ("mu1", "mu2", "mu3", "tol"):
+        for name in ("mu1", "mu2", "mu3", "tol", "symmetric", "distance_rtol"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise WorkbenchError(f"FittingParams.{name}: expected a non-negative number, got {v}")
@@ -129,6 +154,44 @@ class FittingResult:
     seconds: float = 0.0
 
 
+def symmetric_targets(forward: np.ndarray, X: np.ndarray, Xt: np.ndarray, weight: float) -> np.ndarray:
+    """``(n, 3)``: each source vertex's pull target, its closest point blended with the target
+    vertices that have it as their nearest source vertex.
+
+    Parameters
+    ----------
+    forward : (n, 3) float64
+        The closest point on the target of every source vertex ``X``.
+    X : (n, 3) float64
+        The current source vertices.
+    Xt : (nt, 3) float64
+        The target's vertices.
+    weight : float
+        Weight of the backward pairs relative to the forward ones, in total: each
+        target vertex counts ``weight * n / nt``, so the two directions weigh the
+        same on any resolution of the target.
+
+    Returns
+    -------
+    (n, 3) float64
+        ``(f_i + w sum_{j -> i} t_j) / (1 + w #{j -> i})``.
+
+    Examples
+    --------
+    >>> X = np.array([[0.0, 0, 0], [1, 0, 0]]); f = X + [0, 0.1, 0]
+    >>> symmetric_targets(f, X, np.array([[0.0, 0, 0], [3, 0, 0]]), 1.0)[1].tolist()
+    [2.0, 0.05, 0.0]
+    """
+    from scipy.spatial import cKDTree
+    n, nt = len(X), len(Xt)
+    _, nearest = cKDTree(X).query(Xt)
+    w = weight * n / nt
+    count = np.bincount(nearest, minlength=n).astype(np.float64)
+    back = np.zeros((n, 3))
+    np.add.at(back, nearest, Xt)
+    return (forward + w * back) / (1.0 + w * count)[:, None]
+
+
 def one_ring_rotations(L: sp.spmatrix, X0: np.ndarray, X: np.ndarray) -> np.ndarray:
     """``(n, 3, 3)``: per vertex, the rotation best mapping its one-ring edges of `X0` onto `X`.
 
@@ -156,7 +219,7 @@ class Fitting(Stage):
     """
 
     name = "fitting"
-    version = 3
+    version = 4
     Params = FittingParams
 
     @staticmethod
@@ -206,44 +269,59 @@ class Fitting(Stage):
         from .. import progress
         total = len(p.anneal) * p.max_iterations
         pbar = progress.bar("fitting", total)
+        cp = None
+        closest_A = solvers.LeastSquaresTerm(I_n, np.zeros((n, 3)), w_closest).expanded()[0]
+        factor = None
         for stage_k, factor_k in enumerate(p.anneal):
             mu1 = p.mu1 * factor_k
-            factor = None
-            fixed = None
+            if p.regularizer == "deformation":       # smoothness + landmarks: the same all through this entry
+                fixed = landmark_term + Q.least_squares(
+                    smooth_op, np.zeros((smooth_op.shape[0], 3)),
+                    weights=np.full(smooth_op.shape[0], mu1 / P), name="smoothness")
+            # E_fit as a sum of least-squares terms (value and gradient exact to rounding); only the
+            # closest points change between outer iterations, so the operator is built and factorised
+            # once per schedule entry (CHOLMOD reusing the first entry's ordering and analysis)
+            operator = None
             for _k in range(p.max_iterations):
-                cp = query.query(X[:n])
-                distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
-                if p.regularizer == "deformation":
-                    if fixed is None:          # smoothness + landmarks: the same all through this entry
-                        fixed = landmark_term + Q.least_squares(
-                            smooth_op, np.zeros((smooth_op.shape[0], 3)),
-                            weights=np.full(smooth_op.shape[0], mu1 / P), name="smoothness")
-                else:
+                if cp is None:
+                    cp = query.query(X[:n])
+                    distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
+                if _k >= 2 and distances[-2] - distances[-1] < p.distance_rtol * distances[-1]:
+                    pbar.update(p.max_iterations - _k)
+                    break                              # this stiffness has matched what it can
+                targets = self_targets = np.array(cp.points)
+                if p.symmetric > 0:
+                    targets = symmetric_targets(self_targets, X[:n], Xt, p.symmetric)
+                if p.regularizer == "laplacian":
                     delta = delta0
                     if p.rotate_laplacian and it > 0:
                         delta = np.einsum("nab,nb->na", one_ring_rotations(L, X0, X), delta0)
                     fixed = landmark_term + Q.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
                                                             name="smoothness")
-                # E_fit as a sum of least-squares terms (value and gradient exact to rounding); only the
-                # closest points change between outer iterations, so only their term is rebuilt
-                closest = solvers.LeastSquaresTerm(I_n, cp.points, w_closest, name="closest points")
-                A_c, B_c, c_c = closest.expanded()
-                energy = Q(fixed.A + A_c, fixed.B + B_c, fixed.c + c_c, name="E_fit",
-                           terms=fixed.terms + (closest,))
-                if factor is None:                 # the operator is fixed within a schedule entry
-                    factor = solvers.factorize(energy.A)
+                    operator = None                  # rotated coordinates change only B, but keep it simple
+                closest = solvers.LeastSquaresTerm(I_n, targets, w_closest, name="closest points")
+                B_c = np.zeros_like(X)                   # = I_n^T W targets, without expanding I_n^T W I_n again
+                B_c[:n] = w_closest[:, None] * targets
+                c_c = float(np.einsum("i,ij,ij->", w_closest, targets, targets))
+                if operator is None:
+                    operator = Q(fixed.A + closest_A, fixed.B + B_c, fixed.c + c_c, name="E_fit",
+                                 terms=fixed.terms + (closest,))
+                    if factor is None or factor.A.shape != operator.A.shape:
+                        factor = solvers.factorize(operator.A)
+                    elif factor.A is not operator.A:
+                        factor = factor.refactorized(operator.A)
+                energy = operator.with_linear_part(fixed.B + B_c, fixed.c + c_c, terms=fixed.terms + (closest,))
                 where = f"fitting (schedule {stage_k}, outer iteration {it})"
                 if p.solver == "direct":
                     X_new, info = solvers.solve_direct(energy, factor=factor, stage=where)
                 else:
-                    X_new, info = solvers.minimize_lbfgs(energy.value_and_gradient, X, preconditioner=factor,
-                                                         stage=where)
+                    X_new, info = solvers.minimize_lbfgs(energy, X, preconditioner=factor, stage=where)
                 if not np.all(np.isfinite(X_new)):
                     raise WorkbenchError(f"{where}: the solve gave non-finite positions")
-                energies.append(float(energy.value_and_gradient(X_new)[0]))
+                energies.append(float(info.energy))
                 infos.append(info)
                 moved = float(np.linalg.norm(X_new[:n] - X[:n], axis=1).max())
-                X = X_new
+                X, cp = X_new, None
                 progress.report("fitting", it, total, energies[-1])
                 pbar.update(1)
                 pbar.set_postfix(stiffness=f"{mu1:.3g}", energy=f"{energies[-1]:.4g}")
@@ -253,8 +331,9 @@ class Fitting(Stage):
                     break
         pbar.close()
         X = X[:n]
-        cp = query.query(X)
-        distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
+        if cp is None:
+            cp = query.query(X)
+            distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
         fitted = dataclasses.replace(source.with_vertices(norm.undo(X)), name=f"fitted({source.name})")
         return FittingResult(fitted=fitted, distance=np.array(distances), energy=np.array(energies),
                              iterations=len(energies), solver_info=infos)
