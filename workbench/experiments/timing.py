@@ -1246,7 +1246,7 @@ def _markdown(runs, summary, sl, solver_table, peer_table, failures, facts, sett
          f"with {settings['workers']} worker process(es), one job at a time")
       + "; the repeats are interleaved over the sizes (one pass over all sizes per repeat) and a warm-up run at the "
         "smallest size is discarded. Default stage parameters (fairing: implicit flow, L-BFGS preconditioned by a "
-        "CHOLMOD factor; fitting: deformation-gradient smoothness, 5-step stiffness schedule).\n")
+        "CHOLMOD factor; fitting: deformation-gradient smoothness, 4-step stiffness schedule, symmetric closest points).\n")
     w(f"- Threads in the runs: {threads} (Dask's nanny sets these to 1 in its workers); the timed runs ran in "
       f"{runs.pid.nunique()} process(es) (pid {', '.join(map(str, sorted(runs.pid.unique())))}).\n")
     w(f"- Peak memory (`peak_MiB`): {mm}. VmHWM = the resident high-water mark of `/proc/self/status`, reset "

@@ -102,7 +102,7 @@ class FittingParams:
     regularizer: str = "deformation"
     preset: str = "elastiface"
     rotate_laplacian: bool = False
-    anneal: tuple = (1.0, 0.1, 0.01, 0.001, 0.0001)
+    anneal: tuple = (1.0, 0.1, 0.01, 0.001)
     max_iterations: int = 10
     tol: float = 1e-4
     distance_rtol: float = 0.0
