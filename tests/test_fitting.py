@@ -39,3 +39,26 @@ def test_symmetric_weight_is_validated():
         FittingParams(symmetric=-1.0)
     with pytest.raises(WorkbenchError, match="symmetric"):
         FittingParams(symmetric=float("nan"))
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"regularizer": "laplacian"},
+                                    {"regularizer": "laplacian", "rotate_laplacian": True},
+                                    {"symmetric": 0.0}])
+def test_fitting_lbfgs_matches_the_direct_solve_on_a_bent_tube(kwargs):
+    from workbench.assets.synthetic import tube_mesh
+    from workbench.model import Landmarks, SurfacePoint
+    from workbench.stages.fitting import Fitting
+
+    source = tube_mesh(rings=9, segments=8)
+    V = np.array(source.V)
+    bend = V[:, 1] / 4.0                                     # bend the tube sideways and thicken it
+    target = source.with_vertices(np.c_[V[:, 0] * 1.2 + 0.8 * bend ** 2, V[:, 1], V[:, 2] * 1.2])
+    picks = [0, 20, 40, 60, 71, 72, 73]
+    lm = Landmarks([SurfacePoint.at_vertex(source, i) for i in picks],
+                   [SurfacePoint.at_vertex(target, i) for i in picks])
+    runs = {s: Fitting(cache=False, solver=s, max_iterations=4, **kwargs).run(source, target, lm, source)
+            for s in ("lbfgs", "direct")}
+    assert np.allclose(runs["lbfgs"].energy, runs["direct"].energy, rtol=1e-7)
+    assert np.abs(runs["lbfgs"].fitted.V - runs["direct"].fitted.V).max() < 1e-6
+    assert runs["lbfgs"].distance[-1] < 0.3 * runs["lbfgs"].distance[0]   # it moved onto the target
+    assert all(i.evaluations <= 6 for i in runs["lbfgs"].solver_info)      # closed form in Y = R X

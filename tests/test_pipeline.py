@@ -28,7 +28,7 @@ def test_pipeline_improves_on_alignment_and_lands_on_target(pair):
     aligned = correspondence_errors(res.aligned.V, p.truth, p.height)["mean"]
     new = correspondence_errors(res.new_source.V, p.truth, p.height)
     assert new["mean"] < 0.25 * aligned                      # alignment alone: 1.24 % on this pair
-    assert new["mean"] < 0.25 and new["p95"] < 0.7          # measured 0.153 / 0.463
+    assert new["mean"] < 0.25 and new["p95"] < 0.7          # measured 0.141 / 0.398
     assert res.new_source.n_vertices == p.source.n_vertices
     assert np.array_equal(res.new_source.F, p.source.F)
     assert list(res.timings["stage"]) == ["landmarks", "alignment", "fairing", "fitting", "final model"]
@@ -117,8 +117,8 @@ def test_symmetric_closest_points_beat_the_one_way_ones(pair):
     one_way = correspond(p.source, p.target, lm, cache=False, symmetric=0.0)
     e = {k: correspondence_errors(r.new_source.V, p.truth, p.height)
          for k, r in (("default", default), ("one_way", one_way))}
-    assert e["default"]["mean"] < e["one_way"]["mean"]          # measured 0.144 vs 0.153 %
-    assert e["default"]["p95"] < e["one_way"]["p95"]            # 0.439 vs 0.462 %
+    assert e["default"]["mean"] < e["one_way"]["mean"]          # measured 0.141 vs 0.158 %
+    assert e["default"]["p95"] < e["one_way"]["p95"]            # 0.398 vs 0.467 %
 
 
 def test_automatic_landmarks_are_trusted_less_unless_mu3_is_given():

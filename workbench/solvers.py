@@ -434,7 +434,7 @@ class _CholmodFactor(Factor):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")              # CholmodTypeConversionWarning on csr input
-                factor = cholesky(sp.csc_matrix(A), ordering_method="amd", mode="simplicial")
+                factor = cholesky(_as_csc(A), ordering_method="amd", mode="simplicial")
         except CholmodError as exc:
             raise WorkbenchError(f"factorize: the matrix is not positive definite ({exc}); "
                                  "add a term that pins the null space (e.g. a mass or landmark term)") from None
@@ -450,13 +450,16 @@ class _CholmodFactor(Factor):
     def refactorized(self, A) -> "Factor":
         from sksparse.cholmod import CholmodError
         A = _sparse_square(A, "refactorized")
-        if A.shape != self._A.shape or A.nnz != self._A.nnz:
+        same_pattern = (A.shape == self._A.shape and A.nnz == self._A.nnz
+                        and np.array_equal(A.indptr, self._A.indptr) and np.array_equal(A.indices, self._A.indices))
+        if not same_pattern:
             return factorize(A, method="cholmod")
+        _check_symmetric(A, "refactorized")
         start = time.perf_counter()
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                factor = self._cholmod.cholesky(sp.csc_matrix(A))
+                factor = self._cholmod.cholesky(_as_csc(A))
         except CholmodError as exc:
             raise WorkbenchError(f"factorize: the matrix is not positive definite ({exc}); "
                                  "add a term that pins the null space (e.g. a mass or landmark term)") from None
@@ -512,6 +515,12 @@ class _SpluFactor(Factor):
     def _solve_Lt(self, B):
         # L^T = D^-1 U, so L^-T B = U^-1 (D B)
         return spla.spsolve_triangular(self._U, B * self._sqrt_d ** 2, lower=False)
+
+
+def _as_csc(A: sp.csr_matrix) -> sp.csc_matrix:
+    """A symmetric CSR matrix as CSC without converting: its CSR arrays are the CSC arrays of
+    ``A^T``, which is ``A`` (to rounding; :func:`factorize` has checked the symmetry)."""
+    return sp.csc_matrix((A.data, A.indices, A.indptr), shape=A.shape)
 
 
 def _check_pivots(D: np.ndarray) -> None:

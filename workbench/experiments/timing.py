@@ -496,7 +496,7 @@ def run_case(case: TimingCase, *, solver: str = "lbfgs", what: str = "transfer")
         ``first_energy`` (of the first solve), ``factor_s``, ``factorizations``,
         ``unknowns``, ``nnz_A`` (lower triangle), ``nnz_L`` (of the last factor);
         ``fitting_triangular_s_each`` (one ``solve_R`` + ``solve_Rt`` with the fitting's last factor,
-        timed after the run) and ``fitting_triangular_s`` (that times the evaluations); closest-point seconds and counts per
+        timed after the run) and ``fitting_triangular_s`` (that times the outer iterations); closest-point seconds and counts per
         caller (``closest_s_<module>``, ``closest_n_<module>``, ``tree_s_<module>``);
         ``mean_error_%`` (against the truth, % of height); ``peak_MiB``,
         ``rss_before_MiB``, ``memory_method``; ``load1`` (1-minute load average at
@@ -539,7 +539,8 @@ def run_case(case: TimingCase, *, solver: str = "lbfgs", what: str = "transfer")
                     f"{stage}_unknowns": n, f"{stage}_nnz_A": nnz_a, f"{stage}_nnz_L": nnz_l})
     tri = probe.triangular_seconds("fitting")
     row["fitting_triangular_s_each"] = tri
-    row["fitting_triangular_s"] = tri * row["fitting_evaluations"]    # estimated: evaluations x one pair
+    # estimated: one pair per outer iteration (R^-T B, then R^-1 Y back; the evaluations need none)
+    row["fitting_triangular_s"] = tri * row["fitting_outer"]
     for who in sorted(set(probe.closest_s) | set(probe.tree_s)):
         row[f"closest_s_{who}"] = probe.closest_s.get(who, 0.0)
         row[f"closest_n_{who}"] = probe.closest_n.get(who, 0)
@@ -680,8 +681,8 @@ _DIAGNOSTICS = {
     "fitting factorisation s": ("fitting_factor_s", "factorisation time of the fitting (one per stiffness)"),
     "fitting solve s": ("fitting_solve_s", "time inside the fitting's solves (L-BFGS, factor excluded)"),
     "fitting triangular solves s": ("fitting_triangular_s", "estimated part of the fitting's solve time in the "
-                                    "preconditioner's two triangular solves per evaluation (evaluations x one "
-                                    "pair timed after the run with the last factor)"),
+                                    "factor's triangular solves: one pair per outer iteration (the energy in Y = R X "
+                                    "is evaluated in closed form), timed after the run with the last factor"),
     "fitting closest-point s": ("closest_s_fitting", "the fitting's closest-point queries"),
     "fitting other s": (None, "the fitting's remaining time: operators, energies, bookkeeping"),
     "fitting s per evaluation": (None, "fitting solve seconds / evaluations"),

@@ -269,15 +269,19 @@ class Fitting(Stage):
         from .. import progress
         total = len(p.anneal) * p.max_iterations
         pbar = progress.bar("fitting", total)
+        if p.regularizer == "deformation":
+            smooth_unit = Q.least_squares(smooth_op, np.zeros((smooth_op.shape[0], 3)),
+                                          weights=np.full(smooth_op.shape[0], 1.0 / P), name="smoothness")
+        else:
+            smooth_unit = Q.least_squares(Lap, delta0, weights=A_s / area_sum, name="smoothness")
         cp = None
         closest_A = solvers.LeastSquaresTerm(I_n, np.zeros((n, 3)), w_closest).expanded()[0]
         factor = None
         for stage_k, factor_k in enumerate(p.anneal):
             mu1 = p.mu1 * factor_k
-            if p.regularizer == "deformation":       # smoothness + landmarks: the same all through this entry
-                fixed = landmark_term + Q.least_squares(
-                    smooth_op, np.zeros((smooth_op.shape[0], 3)),
-                    weights=np.full(smooth_op.shape[0], mu1 / P), name="smoothness")
+            # smoothness + landmarks: the same operator all through this entry; scaling the unit
+            # smoothness keeps the sparsity pattern, so every entry's factor reuses the first analysis
+            fixed = landmark_term + smooth_unit.scaled(mu1)
             # E_fit as a sum of least-squares terms (value and gradient exact to rounding); only the
             # closest points change between outer iterations, so the operator is built and factorised
             # once per schedule entry (CHOLMOD reusing the first entry's ordering and analysis)
@@ -289,16 +293,15 @@ class Fitting(Stage):
                 if _k >= 2 and distances[-2] - distances[-1] < p.distance_rtol * distances[-1]:
                     pbar.update(p.max_iterations - _k)
                     break                              # this stiffness has matched what it can
-                targets = self_targets = np.array(cp.points)
+                targets = np.array(cp.points)
                 if p.symmetric > 0:
-                    targets = symmetric_targets(self_targets, X[:n], Xt, p.symmetric)
-                if p.regularizer == "laplacian":
-                    delta = delta0
-                    if p.rotate_laplacian and it > 0:
-                        delta = np.einsum("nab,nb->na", one_ring_rotations(L, X0, X), delta0)
-                    fixed = landmark_term + Q.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
-                                                            name="smoothness")
-                    operator = None                  # rotated coordinates change only B, but keep it simple
+                    targets = symmetric_targets(targets, X[:n], Xt, p.symmetric)
+                moving = fixed
+                if p.regularizer == "laplacian" and p.rotate_laplacian and it > 0:
+                    # rotated Laplacian coordinates change the targets of the smoothness term, not its operator
+                    delta = np.einsum("nab,nb->na", one_ring_rotations(L, X0, X), delta0)
+                    moving = landmark_term + Q.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
+                                                             name="smoothness")
                 closest = solvers.LeastSquaresTerm(I_n, targets, w_closest, name="closest points")
                 B_c = np.zeros_like(X)                   # = I_n^T W targets, without expanding I_n^T W I_n again
                 B_c[:n] = w_closest[:, None] * targets
@@ -310,7 +313,7 @@ class Fitting(Stage):
                         factor = solvers.factorize(operator.A)
                     elif factor.A is not operator.A:
                         factor = factor.refactorized(operator.A)
-                energy = operator.with_linear_part(fixed.B + B_c, fixed.c + c_c, terms=fixed.terms + (closest,))
+                energy = operator.with_linear_part(moving.B + B_c, moving.c + c_c, terms=moving.terms + (closest,))
                 where = f"fitting (schedule {stage_k}, outer iteration {it})"
                 if p.solver == "direct":
                     X_new, info = solvers.solve_direct(energy, factor=factor, stage=where)
