@@ -429,15 +429,9 @@ class _CholmodFactor(Factor):
     method = "cholmod"
 
     def __init__(self, A: sp.csr_matrix):
-        from sksparse.cholmod import CholmodError, cholesky
+        from sksparse.cholmod import cholesky
         start = time.perf_counter()
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")              # CholmodTypeConversionWarning on csr input
-                factor = cholesky(_as_csc(A), ordering_method="amd", mode="simplicial")
-        except CholmodError as exc:
-            raise WorkbenchError(f"factorize: the matrix is not positive definite ({exc}); "
-                                 "add a term that pins the null space (e.g. a mass or landmark term)") from None
+        factor = _cholmod_call(lambda M: cholesky(M, ordering_method="amd", mode="simplicial"), A)
         self._setup(A, factor, start)
 
     def _setup(self, A, factor, start):
@@ -448,7 +442,6 @@ class _CholmodFactor(Factor):
         Factor.__init__(self, A, factor.P(), D, seconds)
 
     def refactorized(self, A) -> "Factor":
-        from sksparse.cholmod import CholmodError
         A = _sparse_square(A, "refactorized")
         same_pattern = (A.shape == self._A.shape and A.nnz == self._A.nnz
                         and np.array_equal(A.indptr, self._A.indptr) and np.array_equal(A.indices, self._A.indices))
@@ -456,13 +449,7 @@ class _CholmodFactor(Factor):
             return factorize(A, method="cholmod")
         _check_symmetric(A, "refactorized")
         start = time.perf_counter()
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                factor = self._cholmod.cholesky(_as_csc(A))
-        except CholmodError as exc:
-            raise WorkbenchError(f"factorize: the matrix is not positive definite ({exc}); "
-                                 "add a term that pins the null space (e.g. a mass or landmark term)") from None
+        factor = _cholmod_call(self._cholmod.cholesky, A)         # the same ordering and analysis
         new = object.__new__(_CholmodFactor)
         new._setup(A, factor, start)
         return new
@@ -515,6 +502,19 @@ class _SpluFactor(Factor):
     def _solve_Lt(self, B):
         # L^T = D^-1 U, so L^-T B = U^-1 (D B)
         return spla.spsolve_triangular(self._U, B * self._sqrt_d ** 2, lower=False)
+
+
+def _cholmod_call(factorise: Callable, A: sp.csr_matrix):
+    """``factorise(A as CSC)``, CHOLMOD's refusal of a matrix that is not positive definite as a
+    WorkbenchError."""
+    from sksparse.cholmod import CholmodError
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")              # CholmodTypeConversionWarning
+            return factorise(_as_csc(A))
+    except CholmodError as exc:
+        raise WorkbenchError(f"factorize: the matrix is not positive definite ({exc}); "
+                             "add a term that pins the null space (e.g. a mass or landmark term)") from None
 
 
 def _as_csc(A: sp.csr_matrix) -> sp.csc_matrix:
