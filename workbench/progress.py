@@ -20,7 +20,7 @@ import sys
 import threading
 from typing import Callable
 
-__all__ = ["listen", "report", "bar"]
+__all__ = ["listen", "report", "bar", "in_kernel"]
 
 _listeners: list = []
 _lock = threading.Lock()
@@ -56,7 +56,8 @@ def report(stage: str, iteration: int, total: int, energy: float) -> None:
             pass
 
 
-def _in_notebook() -> bool:
+def in_kernel() -> bool:
+    """Whether this runs in a Jupyter kernel (JupyterLab, Notebook, VS Code...), not a plain interpreter."""
     try:
         from IPython import get_ipython
     except ImportError:
@@ -68,7 +69,7 @@ def _in_notebook() -> bool:
 def bar(desc: str, total: int):
     """A progress bar over `total` outer iterations (disabled when nobody would see it)."""
     off = os.environ.get("WORKBENCH_PROGRESS", "").strip().lower() in ("0", "false", "no", "off")
-    if _in_notebook():
+    if in_kernel():
         from tqdm.auto import tqdm
         return tqdm(total=total, desc=desc, disable=off, leave=False)
     from tqdm import tqdm

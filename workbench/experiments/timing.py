@@ -835,14 +835,7 @@ def machine_facts() -> dict:
         facts["cores usable"] = str(len(os.sched_getaffinity(0)))
     except AttributeError:
         pass
-    kib = None
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemTotal:"):
-                    kib = int(line.split()[1])
-    except OSError:
-        pass
+    kib = _meminfo_kib("MemTotal")
     facts["RAM"] = f"{kib / 2**20:.1f} GiB" if kib else "?"
     facts["python"] = platform.python_version()
     facts["platform"] = platform.platform()
@@ -1083,15 +1076,20 @@ class _Report:
                 "load": {"start": self.load_start, "end": load_end}, "seconds": elapsed, "paths": self.paths}
 
 
-def _mem_available_mib() -> float:
-    kib = None
+def _meminfo_kib(key: str) -> int | None:
+    """A ``/proc/meminfo`` field in KiB (``"MemTotal"``, ``"MemAvailable"``), None where there is none."""
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
-                if line.startswith("MemAvailable:"):
-                    kib = int(line.split()[1])
+                if line.startswith(key + ":"):
+                    return int(line.split()[1])
     except OSError:
         pass
+    return None
+
+
+def _mem_available_mib() -> float:
+    kib = _meminfo_kib("MemAvailable")
     return kib / 1024 if kib else float("inf")
 
 

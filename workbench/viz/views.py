@@ -16,6 +16,7 @@ import numpy as np
 from .._files import atomic_write
 from ..errors import WorkbenchError
 from ..model import Mesh, Skeleton
+from ..progress import in_kernel as _in_kernel
 
 __all__ = ["configure", "mesh_plotter", "skeleton_polydata", "weights_plotter", "show_side_by_side",
            "screenshot", "render_frames", "motion_player", "scalar_plotter", "show_scalars_side_by_side",
@@ -49,14 +50,6 @@ def _headless() -> bool:
     return _off_screen_requested() or not os.environ.get("DISPLAY")
 
 
-def _in_kernel() -> bool:
-    """Whether this runs in a Jupyter kernel (JupyterLab, Notebook, VS Code...), not a plain interpreter."""
-    try:
-        from IPython import get_ipython
-    except ImportError:
-        return False
-    shell = get_ipython()
-    return shell is not None and type(shell).__name__ == "ZMQInteractiveShell"
 
 
 def _trame_installed() -> bool:
