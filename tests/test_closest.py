@@ -43,6 +43,19 @@ def test_matches_brute_force_and_barycentrics_reproduce_points():
     assert np.allclose(hit.distance ** 2, hit.sqr_distance)
 
 
+def test_nearest_gives_the_positions_of_query():
+    mesh = tube_mesh(rings=5, segments=8)
+    P = np.random.default_rng(3).normal(size=(200, 3)) + [0, 2, 0]
+    query = ClosestPointQuery(mesh.V, mesh.F)
+    hit = query.query(P)
+    d2, C = query.nearest(P)
+    assert np.array_equal(d2, hit.sqr_distance) and np.array_equal(C, hit.points)
+    assert d2.shape == (200,) and C.shape == (200, 3) and C.dtype == np.float64
+    assert query.nearest(np.zeros((0, 3)))[1].shape == (0, 3)
+    with pytest.raises(WorkbenchError, match="closest points: P"):
+        query.nearest(np.zeros((4, 2)))
+
+
 def test_points_on_the_surface_are_found_exactly():
     mesh = tube_mesh()
     rng = np.random.default_rng(1)

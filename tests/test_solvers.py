@@ -116,6 +116,24 @@ def test_energy_input_is_checked():
         E + QuadraticEnergy(sp.identity(3))
 
 
+def test_sums_and_multiples_of_checked_energies_stay_checked():
+    """``+``, ``scaled`` and ``least_squares`` skip the comparison with ``A^T`` (their operators
+    are symmetric by construction) but still validate the rest."""
+    rng = np.random.default_rng(4)
+    S = sp.random(30, 10, density=0.3, random_state=5, format="csr")
+    E = QuadraticEnergy.least_squares(S, rng.normal(size=(30, 3)), name="a")
+    F = QuadraticEnergy(sp.identity(10, format="csr") * 2.0, rng.normal(size=(10, 3)), 1.0, name="b")
+    for G in (E + F, E.scaled(3.0), 0.5 * F):
+        assert abs(G.A - G.A.T).max() < 1e-15
+        assert not G.B.flags.writeable and isinstance(G.c, float)
+        X = rng.normal(size=(10, 3))
+        assert G.value(X) == pytest.approx(float(np.sum(X * (G.A @ X)) - 2 * np.sum(G.B * X) + G.c), rel=1e-10)
+    with pytest.raises(WorkbenchError, match="expected finite values"):
+        QuadraticEnergy.least_squares(S, np.full((30, 3), np.nan))
+    with pytest.raises(WorkbenchError, match="expected a weight >= 0"):
+        E.scaled(-1.0)
+
+
 # --------------------------------------------------------------- factorisation
 @pytest.mark.parametrize("method", METHODS)
 def test_factor_is_a_triangular_change_of_variables(method):
@@ -284,7 +302,8 @@ def test_exactly_preconditioned_quadratic_needs_no_solve_per_evaluation(method, 
     factor = factorize(energy.A, method=method)
     assert factor.A is energy.A                             # the very matrix: the closed form applies
     X, info = minimize_lbfgs(energy, X0, preconditioner=factor, stage="fitting")
-    assert info.converged and info.evaluations <= 5        # the Hessian in Y = R X is 2 I
+    # the Hessian in Z = sqrt(2) R X is I: the first step, -gradient, lands on the minimum
+    assert info.converged and info.evaluations == 2
     assert abs(energy.value(X) - direct.energy) < 1e-9 * abs(direct.energy)
     assert abs(info.energy - direct.energy) < 1e-7 * abs(direct.energy)   # the closed form's constant
     assert np.abs(X - X_d).max() < 1e-6 * np.ptp(X_d)

@@ -217,8 +217,23 @@ class QuadraticEnergy:
     terms: tuple = ()
 
     def __post_init__(self):
+        self._validate(check_symmetry=True)
+
+    @classmethod
+    def _symmetric(cls, A, B, c, *, name: str, terms: tuple) -> "QuadraticEnergy":
+        """The energy of an ``A`` symmetric by construction (a sum or multiple of checked
+        operators, ``S^T W S`` symmetrised): validated like any other, without comparing
+        ``A`` with ``A^T`` again (on the fitting's 120k unknowns that costs 8 ms a time)."""
+        new = object.__new__(cls)
+        for key, value in (("A", A), ("B", B), ("c", c), ("name", name), ("terms", terms)):
+            object.__setattr__(new, key, value)
+        new._validate(check_symmetry=False)
+        return new
+
+    def _validate(self, *, check_symmetry: bool) -> None:
         A = _sparse_square(self.A, "QuadraticEnergy.A")
-        _check_symmetric(A, "QuadraticEnergy.A")
+        if check_symmetry:
+            _check_symmetric(A, "QuadraticEnergy.A")
         B = np.zeros((A.shape[0], 3)) if self.B is None else np.asarray(self.B, dtype=np.float64)
         if B.ndim != 2 or B.shape[0] != A.shape[0]:
             raise WorkbenchError(f"QuadraticEnergy.B: expected shape ({A.shape[0]}, d), got {B.shape}")
@@ -259,8 +274,8 @@ class QuadraticEnergy:
         S = sp.csr_matrix(S, dtype=np.float64)
         w = np.ones(S.shape[0]) if weights is None else weights
         term = LeastSquaresTerm(S, T, w, name=name)
-        A, B, c = term.expanded()
-        return cls(A, B, c, name=name, terms=(term,))
+        A, B, c = term.expanded()                   # symmetrised by expanded()
+        return cls._symmetric(A, B, c, name=name, terms=(term,))
 
     @property
     def n(self) -> int:
@@ -313,8 +328,8 @@ class QuadraticEnergy:
             raise WorkbenchError(f"QuadraticEnergy: cannot add energies of X shapes {self.B.shape} "
                                  f"and {other.B.shape}")
         name = " + ".join(n for n in (self.name, other.name) if n)
-        return QuadraticEnergy(self.A + other.A, self.B + other.B, self.c + other.c, name=name,
-                               terms=self.terms + other.terms)
+        return QuadraticEnergy._symmetric(self.A + other.A, self.B + other.B, self.c + other.c, name=name,
+                                          terms=self.terms + other.terms)
 
     def with_linear_part(self, B, c: float, *, terms: tuple, name: str | None = None) -> "QuadraticEnergy":
         """The energy with the same operator ``A`` (not re-checked), a new ``B``, ``c`` and terms.
@@ -340,8 +355,8 @@ class QuadraticEnergy:
         weight = float(weight)
         if not np.isfinite(weight) or weight < 0:
             raise WorkbenchError(f"QuadraticEnergy.scaled: expected a weight >= 0, got {weight}")
-        return QuadraticEnergy(self.A * weight, self.B * weight, self.c * weight, name=self.name,
-                               terms=tuple(t.scaled(weight) for t in self.terms))
+        return QuadraticEnergy._symmetric(self.A * weight, self.B * weight, self.c * weight, name=self.name,
+                                          terms=tuple(t.scaled(weight) for t in self.terms))
 
     def __rmul__(self, weight: float) -> "QuadraticEnergy":
         return self.scaled(weight)
@@ -766,6 +781,19 @@ def _quadratic_in_y(energy: QuadraticEnergy, factor: Factor) -> Callable:
     return in_y
 
 
+_UNIT = 2.0 ** -0.5
+
+
+def _unit_hessian(objective: Callable, back: Callable, y0: np.ndarray) -> tuple[Callable, Callable, np.ndarray]:
+    """The objective in ``Z = sqrt(2) Y``: an energy whose Hessian in ``Y`` is ``2 I`` (exactly
+    when the preconditioner factorises its operator) has Hessian ``I`` in ``Z``, so L-BFGS's
+    first step, ``-gradient``, is the Newton step: two evaluations instead of three per solve."""
+    def in_z(Z):
+        value, G = objective(_UNIT * Z)
+        return value, _UNIT * G
+    return in_z, (lambda Z: back(_UNIT * Z)), y0 / _UNIT
+
+
 class _Tracker:
     """Wraps the objective for nlopt: records energies and the best point, refuses NaN."""
 
@@ -912,6 +940,8 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
         objective = change_of_variables(value_and_gradient, preconditioner)
         back, z0 = preconditioner.solve_R, preconditioner.apply_R(X0)
         method = f"lbfgs+{preconditioner.method}"
+    if preconditioner is not None:
+        objective, back, z0 = _unit_hessian(objective, back, z0)
     tracker = _Tracker(objective, X0.shape, stage, callback, back)
     opt = nlopt.opt(nlopt.LD_LBFGS, X0.size)
     tracker.opt = opt
@@ -934,7 +964,7 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
         raise WorkbenchError(f"{stage}: non-finite solution at iteration {tracker.improvements}")
     if preconditioner is not None:
         # an outer iteration restarting from this X need not map it into Y again (one solve saved)
-        preconditioner._last = (X.copy(), tracker.best_z.reshape(X0.shape).copy())
+        preconditioner._last = (X.copy(), _UNIT * tracker.best_z.reshape(X0.shape))
     converged = result in _CONVERGED or result in (nlopt.FAILURE, nlopt.ROUNDOFF_LIMITED)
     info = SolveInfo(stage=stage, method=method, energy=tracker.best, iterations=tracker.improvements,
                      evaluations=len(tracker.energies), seconds=time.perf_counter() - start,

@@ -109,13 +109,32 @@ class ClosestPointQuery:
         -------
         ClosestPoints
         """
+        sqr_d, faces, points = self._raw(P)
+        bary = barycentric_on_faces(self.V, self.F, faces, points)
+        return ClosestPoints(sqr_d, faces, points, bary)
+
+    def nearest(self, P) -> tuple[np.ndarray, np.ndarray]:
+        """``(sqr_distance (k,) float64, points (k, 3) float64)``: :meth:`query` without the faces
+        and barycentric coordinates, for loops that only need the positions (the fitting's
+        outer iterations).
+
+        Examples
+        --------
+        >>> q = ClosestPointQuery([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+        >>> d2, C = q.nearest([[2.0, 0.0, 0.0]])
+        >>> d2.tolist(), C.tolist()
+        ([1.0], [[1.0, 0.0, 0.0]])
+        """
+        sqr_d, _, points = self._raw(P)
+        return sqr_d, points
+
+    def _raw(self, P) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         P = _float_array(P, (-1, 3), "closest points: P")
         if len(P) == 0:
-            return ClosestPoints(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+            return np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3))
         sqr_d, faces, points = self._tree.squared_distance(self.V, self.F, np.ascontiguousarray(P))
-        faces = np.asarray(faces, dtype=np.int64)
-        bary = barycentric_on_faces(self.V, self.F, faces, points)
-        return ClosestPoints(np.asarray(sqr_d, dtype=np.float64), faces, points, bary)
+        return (np.asarray(sqr_d, dtype=np.float64), np.asarray(faces, dtype=np.int64),
+                np.asarray(points, dtype=np.float64))
 
 
 def closest_points(P, V, F) -> ClosestPoints:

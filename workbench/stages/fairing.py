@@ -183,15 +183,19 @@ class Fairing(Stage):
         for it in range(p.max_iterations):
             energy = fixed + Q.least_squares(T, R_prev, weights=np.full(K, p.lambda3 / K), name="landmark stay")
             if p.form == "flow":
-                step = energy + Q.least_squares(sp.identity(ns + nt, format="csr"), X, weights=proximity_w,
-                                                name="proximity")
+                proximity = Q.least_squares(sp.identity(ns + nt, format="csr"), X, weights=proximity_w,
+                                            name="proximity")
                 if factor is None:                               # the operator is the same every iteration
+                    step = energy + proximity
                     factor = solvers.factorize(step.A)
+                else:                                            # so keep it: the solve is in closed form
+                    step = step.with_linear_part(energy.B + proximity.B, energy.c + proximity.c,
+                                                 terms=energy.terms + proximity.terms)
             where = f"fairing (outer iteration {it})"
             if p.form == "flow" and p.solver == "direct":
                 X_new, info = solvers.solve_direct(step, factor=factor, stage=where)
             elif p.form == "flow":
-                X_new, info = solvers.minimize_lbfgs(step.value_and_gradient, X, preconditioner=factor, stage=where)
+                X_new, info = solvers.minimize_lbfgs(step, X, preconditioner=factor, stage=where)
             else:
                 X_new, info = solvers.minimize_lbfgs(energy.value_and_gradient, X, preconditioner=None,
                                                      maxeval=p.thesis_lbfgs_iterations, stage=where)

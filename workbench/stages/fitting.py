@@ -184,11 +184,12 @@ def symmetric_targets(forward: np.ndarray, X: np.ndarray, Xt: np.ndarray, weight
     """
     from scipy.spatial import cKDTree
     n, nt = len(X), len(Xt)
-    _, nearest = cKDTree(X).query(Xt)
+    # a tree for one query: the unbalanced build takes half the time (1.4 vs 2.5 ms at 13k
+    # vertices) and its query is as fast; dropping the compaction too makes the query slower
+    _, nearest = cKDTree(X, balanced_tree=False).query(Xt)
     w = weight * n / nt
     count = np.bincount(nearest, minlength=n).astype(np.float64)
-    back = np.zeros((n, 3))
-    np.add.at(back, nearest, Xt)
+    back = np.stack([np.bincount(nearest, weights=Xt[:, k], minlength=n) for k in range(3)], axis=1)
     return (forward + w * back) / (1.0 + w * count)[:, None]
 
 
@@ -288,12 +289,12 @@ class Fitting(Stage):
             operator = None
             for _k in range(p.max_iterations):
                 if cp is None:
-                    cp = query.query(X[:n])
-                    distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
+                    cp = query.nearest(X[:n])
+                    distances.append(float(np.sqrt(cp[0]).mean()) * norm.scale)
                 if _k >= 2 and distances[-2] - distances[-1] < p.distance_rtol * distances[-1]:
                     pbar.update(p.max_iterations - _k)
                     break                              # this stiffness has matched what it can
-                targets = np.array(cp.points)
+                targets = cp[1]
                 if p.symmetric > 0:
                     targets = symmetric_targets(targets, X[:n], Xt, p.symmetric)
                 moving = fixed
@@ -307,8 +308,7 @@ class Fitting(Stage):
                 B_c[:n] = w_closest[:, None] * targets
                 c_c = float(np.einsum("i,ij,ij->", w_closest, targets, targets))
                 if operator is None:
-                    operator = Q(fixed.A + closest_A, fixed.B + B_c, fixed.c + c_c, name="E_fit",
-                                 terms=fixed.terms + (closest,))
+                    operator = fixed + Q(closest_A, B_c, c_c, terms=(closest,))
                     if factor is None or factor.A.shape != operator.A.shape:
                         factor = solvers.factorize(operator.A)
                     elif factor.A is not operator.A:
@@ -335,8 +335,7 @@ class Fitting(Stage):
         pbar.close()
         X = X[:n]
         if cp is None:
-            cp = query.query(X)
-            distances.append(float(np.sqrt(cp.sqr_distance).mean()) * norm.scale)
+            distances.append(float(np.sqrt(query.nearest(X)[0]).mean()) * norm.scale)
         fitted = dataclasses.replace(source.with_vertices(norm.undo(X)), name=f"fitted({source.name})")
         return FittingResult(fitted=fitted, distance=np.array(distances), energy=np.array(energies),
                              iterations=len(energies), solver_info=infos)
