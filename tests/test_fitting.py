@@ -60,5 +60,37 @@ def test_fitting_lbfgs_matches_the_direct_solve_on_a_bent_tube(kwargs):
             for s in ("lbfgs", "direct")}
     assert np.allclose(runs["lbfgs"].energy, runs["direct"].energy, rtol=1e-7)
     assert np.abs(runs["lbfgs"].fitted.V - runs["direct"].fitted.V).max() < 1e-6
-    assert runs["lbfgs"].distance[-1] < 0.3 * runs["lbfgs"].distance[0]   # it moved onto the target
-    assert all(i.evaluations <= 6 for i in runs["lbfgs"].solver_info)      # closed form in Y = R X
+    # it moved onto the target (the thesis' Laplacian coordinates resist the bend: 0.31 of the
+    # starting distance left with the annealed landmark weight, 0.23 with a fixed one; 0.001 for
+    # the deformation smoothness)
+    assert runs["lbfgs"].distance[-1] < 0.35 * runs["lbfgs"].distance[0]
+    assert all(i.evaluations == 2 for i in runs["lbfgs"].solver_info)      # Hessian I in Z = sqrt(2) R X
+
+
+def _bent_tube_pair():
+    from workbench.assets.synthetic import tube_mesh
+    from workbench.model import Landmarks, SurfacePoint
+
+    source = tube_mesh(rings=9, segments=8)
+    V = np.array(source.V)
+    target = source.with_vertices(np.c_[V[:, 0] * 1.2 + 0.05 * V[:, 1] ** 2, V[:, 1], V[:, 2] * 1.2])
+    picks = [0, 20, 40, 60, 71, 72, 73]
+    lm = Landmarks([SurfacePoint.at_vertex(source, i) for i in picks],
+                   [SurfacePoint.at_vertex(target, (i + 1) % source.n_vertices) for i in picks])  # a little off
+    return source, target, lm
+
+
+def test_landmark_weight_follows_the_stiffness_schedule():
+    from workbench.stages.fitting import Fitting
+
+    source, target, lm = _bent_tube_pair()
+    # a schedule entry 0.1 with landmark_anneal is the entry 1 with both mu1 and mu3 ten times lower
+    annealed = Fitting(cache=False, anneal=(0.1,), mu3=10.0, max_iterations=3).run(source, target, lm, source)
+    by_hand = Fitting(cache=False, anneal=(1.0,), mu1=0.1, mu3=1.0, landmark_anneal=False,
+                      max_iterations=3).run(source, target, lm, source)
+    assert np.abs(annealed.fitted.V - by_hand.fitted.V).max() < 1e-9
+    fixed = Fitting(cache=False, anneal=(0.1,), mu3=10.0, landmark_anneal=False,
+                    max_iterations=3).run(source, target, lm, source)
+    assert np.abs(fixed.fitted.V - annealed.fitted.V).max() > 1e-3     # the fixed weight pulls harder
+    with pytest.raises(WorkbenchError, match="landmark_anneal"):
+        FittingParams(landmark_anneal="yes")

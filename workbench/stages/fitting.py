@@ -94,6 +94,13 @@ class FittingParams:
         sit on the wrong target finger with nothing pulling towards the empty one;
         measured on the short thin woman (true landmarks): 0.233 -> 0.093 % mean
         error, 0.93 -> 0.28 % p95 (the ring and little fingers had swapped).
+    landmark_anneal : bool
+        Scale the landmark weight with the stiffness schedule too (``mu3 * entry``),
+        so landmarks and smoothness keep their ratio while the closest points take
+        over; ``False`` keeps ``mu3`` fixed, as non-rigid ICP does. Landmarks then
+        place the body and its parts, and the surface decides the detail: measured
+        on four benchmark pairs with automatic landmarks, 0.20-0.30 -> 0.15-0.21 %
+        mean error; with true landmarks unchanged (0.078-0.103 against 0.082-0.101 %).
     """
 
     mu1: float = 1.0
@@ -108,6 +115,7 @@ class FittingParams:
     distance_rtol: float = 0.0
     solver: str = "lbfgs"
     symmetric: float = 2.0
+    landmark_anneal: bool = True
 
     def __post_init__(self):
         for name in ("mu1", "mu2", "mu3", "tol", "symmetric", "distance_rtol"):
@@ -123,6 +131,8 @@ class FittingParams:
                                  f"got {self.regularizer!r}")
         if self.max_iterations < 1:
             raise WorkbenchError("FittingParams.max_iterations: expected >= 1")
+        if not isinstance(self.landmark_anneal, (bool, np.bool_)):
+            raise WorkbenchError(f"FittingParams.landmark_anneal: expected True or False, got {self.landmark_anneal!r}")
         anneal = tuple(float(a) for a in self.anneal)
         if not anneal or not all(np.isfinite(a) and a > 0 for a in anneal):
             raise WorkbenchError(f"FittingParams.anneal: expected positive multipliers, got {self.anneal!r}")
@@ -220,7 +230,7 @@ class Fitting(Stage):
     """
 
     name = "fitting"
-    version = 4
+    version = 5
     Params = FittingParams
 
     @staticmethod
@@ -282,7 +292,8 @@ class Fitting(Stage):
             mu1 = p.mu1 * factor_k
             # smoothness + landmarks: the same operator all through this entry; scaling the unit
             # smoothness keeps the sparsity pattern, so every entry's factor reuses the first analysis
-            fixed = landmark_term + smooth_unit.scaled(mu1)
+            landmarks_k = landmark_term.scaled(factor_k) if p.landmark_anneal else landmark_term
+            fixed = landmarks_k + smooth_unit.scaled(mu1)
             # E_fit as a sum of least-squares terms (value and gradient exact to rounding); only the
             # closest points change between outer iterations, so the operator is built and factorised
             # once per schedule entry (CHOLMOD reusing the first entry's ordering and analysis)
@@ -301,7 +312,7 @@ class Fitting(Stage):
                 if p.regularizer == "laplacian" and p.rotate_laplacian and it > 0:
                     # rotated Laplacian coordinates change the targets of the smoothness term, not its operator
                     delta = np.einsum("nab,nb->na", one_ring_rotations(L, X0, X), delta0)
-                    moving = landmark_term + Q.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
+                    moving = landmarks_k + Q.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
                                                              name="smoothness")
                 closest = solvers.LeastSquaresTerm(I_n, targets, w_closest, name="closest points")
                 B_c = np.zeros_like(X)                   # = I_n^T W targets, without expanding I_n^T W I_n again
