@@ -181,6 +181,7 @@ def test_tiny_run_writes_the_reports(tmp_path):
                 "mean_error_%"):
         assert col in runs.columns, col
     assert (runs.fitting_evaluations > 0).all() and (runs.peak_MiB >= 0).all()
+    assert (runs.closest_s_fitting > 0).all() and (runs.fitting_factor_s > 0).all()
     np.testing.assert_allclose(runs.s_total, runs[[f"s_{s.replace(' ', '_')}" for s in timing.STAGES]].sum(axis=1))
     solvers = pd.read_csv(tmp_path / "timing_solvers.csv")
     assert {"fairing_lbfgs_s", "fairing_direct_s", "fairing_lbfgs_energy", "fairing_direct_energy",
@@ -194,3 +195,26 @@ def test_tiny_run_writes_the_reports(tmp_path):
         assert text in md, text
     sl = res["slopes"]
     assert np.isfinite(sl.loc[sl.quantity == "total", "slope"]).all()
+
+
+def test_probe_counts_every_factorisation_and_closest_point_query_of_the_fitting():
+    from workbench.assets.synthetic import tube_mesh
+    from workbench.model import Landmarks, SurfacePoint
+    from workbench.stages.fitting import Fitting
+
+    source = tube_mesh(rings=9, segments=8)
+    V = np.array(source.V)
+    target = source.with_vertices(np.c_[V[:, 0] * 1.2, V[:, 1], V[:, 2] * 1.2])
+    picks = [0, 20, 40, 60, 71, 72, 73]
+    lm = Landmarks([SurfacePoint.at_vertex(source, i) for i in picks],
+                   [SurfacePoint.at_vertex(target, i) for i in picks])
+    with timing._Probe() as probe:
+        res = Fitting(cache=False, anneal=(1.0, 0.1, 0.01), max_iterations=2).run(source, target, lm, source)
+    # one factorisation per stiffness (the later ones on the first one's analysis), one closest-point
+    # query per outer iteration plus the final distance
+    assert probe.factor_n["fitting"] == 3 and probe.factor_s["fitting"] > 0
+    assert probe.closest_n["fitting"] == res.iterations + 1
+    from workbench.geometry.closest import ClosestPointQuery
+    from workbench import solvers
+    assert ClosestPointQuery.nearest.__qualname__ == "ClosestPointQuery.nearest"       # restored
+    assert solvers._CholmodFactor.refactorized.__qualname__ == "_CholmodFactor.refactorized"

@@ -365,8 +365,8 @@ class _Peak:
 class _Probe:
     """Counts and times factorisations and closest-point queries, by the module that called them.
 
-    Wraps ``workbench.solvers.factorize`` and ``ClosestPointQuery.__init__``/``query``
-    for the duration of a run (restored on exit); the wrappers add microseconds per
+    Wraps ``workbench.solvers.factorize``, ``Factor.refactorized`` and
+    ``ClosestPointQuery.__init__``/``query``/``nearest`` for the duration of a run (restored on exit); the wrappers add microseconds per
     call. Keeps the fitting's last factor so that its fill-in can be read after the
     run (other stages' factors are freed with their stage: their ``nnz_L`` is 0).
     """
@@ -380,13 +380,19 @@ class _Probe:
         self._solvers, self._closest = solvers, closest
         self._factorize = solvers.factorize
         self._init = closest.ClosestPointQuery.__init__
-        self._query = closest.ClosestPointQuery.query
+        self._queries = {name: getattr(closest.ClosestPointQuery, name) for name in ("query", "nearest")}
+        self._refactorized = {cls: cls.__dict__["refactorized"] for cls in (solvers.Factor, solvers._CholmodFactor)
+                              if "refactorized" in cls.__dict__}
         probe = self
 
         def caller() -> str:
             return sys._getframe(2).f_globals.get("__name__", "?").rsplit(".", 1)[-1]
 
+        probe._inside_refactorized = False
+
         def factorize(A, *args, **kwargs):
+            if probe._inside_refactorized:                  # counted by refactorized, for its caller
+                return probe._factorize(A, *args, **kwargs)
             who = caller()
             f = probe._factorize(A, *args, **kwargs)
             probe.factor_s[who] = probe.factor_s.get(who, 0.0) + f.seconds
@@ -404,23 +410,48 @@ class _Probe:
             probe._init(self_, V, F)
             probe.tree_s[who] = probe.tree_s.get(who, 0.0) + time.perf_counter() - t0
 
-        def query(self_, P):
-            who = caller()
-            t0 = time.perf_counter()
-            out = probe._query(self_, P)
-            probe.closest_s[who] = probe.closest_s.get(who, 0.0) + time.perf_counter() - t0
-            probe.closest_n[who] = probe.closest_n.get(who, 0) + 1
-            return out
+        def timed_query(method):
+            def query(self_, P):
+                who = caller()
+                t0 = time.perf_counter()
+                out = method(self_, P)
+                probe.closest_s[who] = probe.closest_s.get(who, 0.0) + time.perf_counter() - t0
+                probe.closest_n[who] = probe.closest_n.get(who, 0) + 1
+                return out
+            return query
+
+        def timed_refactorized(method):
+            # a factor of a new matrix on the old analysis: counted as a factorisation of its caller
+            def refactorized(self_, A):
+                who = caller()
+                probe._inside_refactorized = True
+                try:
+                    f = method(self_, A)
+                finally:
+                    probe._inside_refactorized = False
+                if f is not self_:
+                    probe.factor_s[who] = probe.factor_s.get(who, 0.0) + f.seconds
+                    probe.factor_n[who] = probe.factor_n.get(who, 0) + 1
+                    tril = (int(A.nnz) + int(A.shape[0])) // 2 if hasattr(A, "nnz") else 0
+                    probe.factor_last[who] = (f if who == "fitting" else weakref.ref(f), tril)
+                return f
+            return refactorized
 
         solvers.factorize = factorize
         closest.ClosestPointQuery.__init__ = init
-        closest.ClosestPointQuery.query = query
+        for name, method in self._queries.items():
+            setattr(closest.ClosestPointQuery, name, timed_query(method))
+        for cls, method in self._refactorized.items():
+            cls.refactorized = timed_refactorized(method)
         return self
 
     def __exit__(self, *exc):
         self._solvers.factorize = self._factorize
         self._closest.ClosestPointQuery.__init__ = self._init
-        self._closest.ClosestPointQuery.query = self._query
+        for name, method in self._queries.items():
+            setattr(self._closest.ClosestPointQuery, name, method)
+        for cls, method in self._refactorized.items():
+            cls.refactorized = method
         return False
 
     def fill(self, who: str) -> tuple[int, int, int]:
