@@ -366,8 +366,8 @@ class _Probe:
     """Counts and times factorisations and closest-point queries, by the module that called them.
 
     Wraps ``workbench.solvers.factorize``, ``Factor.refactorized`` and
-    ``ClosestPointQuery.__init__``/``query``/``nearest`` for the duration of a run (restored on exit); the wrappers add microseconds per
-    call. Keeps the fitting's last factor so that its fill-in can be read after the
+    ``ClosestPointQuery.__init__``/``query``/``nearest`` for the duration of a run
+    (restored on exit); the wrappers add microseconds per call. Keeps the fitting's last factor so that its fill-in can be read after the
     run (other stages' factors are freed with their stage: their ``nnz_L`` is 0).
     """
 
@@ -390,11 +390,7 @@ class _Probe:
 
         probe._inside_refactorized = False
 
-        def factorize(A, *args, **kwargs):
-            if probe._inside_refactorized:                  # counted by refactorized, for its caller
-                return probe._factorize(A, *args, **kwargs)
-            who = caller()
-            f = probe._factorize(A, *args, **kwargs)
+        def count_factor(who, A, f):
             probe.factor_s[who] = probe.factor_s.get(who, 0.0) + f.seconds
             probe.factor_n[who] = probe.factor_n.get(who, 0) + 1
             # keep the fitting's last factor (it lives to the stage's end anyway, and the stages after it
@@ -402,6 +398,13 @@ class _Probe:
             # nnz of A's lower triangle: (nnz + n) / 2 for a symmetric matrix with a full diagonal (SPD)
             tril = (int(A.nnz) + int(A.shape[0])) // 2 if hasattr(A, "nnz") else 0
             probe.factor_last[who] = (f if who == "fitting" else weakref.ref(f), tril)
+
+        def factorize(A, *args, **kwargs):
+            if probe._inside_refactorized:                  # counted by refactorized, for its caller
+                return probe._factorize(A, *args, **kwargs)
+            who = caller()
+            f = probe._factorize(A, *args, **kwargs)
+            count_factor(who, A, f)
             return f
 
         def init(self_, V, F):
@@ -430,10 +433,7 @@ class _Probe:
                 finally:
                     probe._inside_refactorized = False
                 if f is not self_:
-                    probe.factor_s[who] = probe.factor_s.get(who, 0.0) + f.seconds
-                    probe.factor_n[who] = probe.factor_n.get(who, 0) + 1
-                    tril = (int(A.nnz) + int(A.shape[0])) // 2 if hasattr(A, "nnz") else 0
-                    probe.factor_last[who] = (f if who == "fitting" else weakref.ref(f), tril)
+                    count_factor(who, A, f)
                 return f
             return refactorized
 

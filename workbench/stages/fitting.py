@@ -324,7 +324,8 @@ class Fitting(Stage):
                         factor = solvers.factorize(operator.A)
                     elif factor.A is not operator.A:
                         factor = factor.refactorized(operator.A)
-                energy = operator.with_linear_part(moving.B + B_c, moving.c + c_c, terms=moving.terms + (closest,))
+                energy = operator.with_linear_part(moving.B + B_c, moving.c + c_c, terms=moving.terms + (closest,),
+                                                   name="E_fit")
                 where = f"fitting (schedule {stage_k}, outer iteration {it})"
                 if p.solver == "direct":
                     X_new, info = solvers.solve_direct(energy, factor=factor, stage=where)
