@@ -50,8 +50,6 @@ def _headless() -> bool:
     return _off_screen_requested() or not os.environ.get("DISPLAY")
 
 
-
-
 def _trame_installed() -> bool:
     """Whether pyvista's trame backend is installed (``trame-pyvista[jupyter]``), without importing it."""
     import importlib.util
