@@ -476,8 +476,10 @@ def test_pick_landmarks_with_the_mouse_in_jupyterlab(lab, page, tmp_path):
                   lambda: "source point replaced" in status.inner_text(), CLICK_TIMEOUT)
         right_click(t)
         _wait(f"pair {k}: the pair to appear in the table", lambda: table.count() == k + 1, CLICK_TIMEOUT)
-        assert f"{k + 1} / 50 pairs" in counter.inner_text()
-        assert f"pair {k} made" in status.inner_text()
+        # the table, the counter and the status are separate widgets, each updated by its own message
+        _wait(f"pair {k}: the counter to count it", lambda: f"{k + 1} / 50 pairs" in counter.inner_text(),
+              CLICK_TIMEOUT)
+        _wait(f"pair {k}: the status to report it", lambda: f"pair {k} made" in status.inner_text(), CLICK_TIMEOUT)
 
     # the markers are drawn on both meshes, where the clicks were (the view pushes a new picture)
     def markers_drawn():
