@@ -95,3 +95,15 @@ def test_inputs_are_not_modified_and_bad_landmarks_are_refused():
     far = Landmarks([SurfacePoint(src.n_faces, [1, 0, 0])] * 3, [SurfacePoint(0, [1, 0, 0])] * 3)
     with pytest.raises(WorkbenchError, match="pair 0"):
         Alignment(cache=False).run(src, tgt, far)
+
+
+def test_pair_weights_weigh_the_fit():
+    src = body()
+    tgt = moved(src, 2.0, Rotation.from_euler("z", 0.7).as_matrix(), np.array([1.0, 0.0, 0.0]))
+    lm = pairs(src, tgt, np.arange(0, 640, 40))
+    wrong = Landmarks(list(lm.source), list(lm.target[:-1]) + [SurfacePoint.at_vertex(tgt, 3)])   # one bad pair
+    even = Alignment(cache=False).run(src, tgt, wrong)
+    w = np.ones(len(lm))
+    w[-1] = 1e-9
+    trusted = Alignment(cache=False).run(src, tgt, Landmarks(wrong.source, wrong.target, weights=w))
+    assert np.abs(trusted.aligned.V - tgt.V).max() < 1e-6 < np.abs(even.aligned.V - tgt.V).max()

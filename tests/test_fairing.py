@@ -119,3 +119,13 @@ def test_too_few_or_foreign_landmarks_are_refused():
     far = Landmarks([SurfacePoint(src.n_faces + 5, [1, 0, 0])] * 3, [SurfacePoint(0, [1, 0, 0])] * 3)
     with pytest.raises(WorkbenchError, match="pair 0"):
         Fairing(cache=False).run(src, tgt, far)
+
+
+def test_pair_weights_scale_the_landmark_terms():
+    src, tgt = sphere(noise=0.01, seed=1), sphere(noise=0.01, seed=2)
+    tgt = tgt.with_vertices(tgt.V + [0.3, 0.0, 0.0])
+    lm = vertex_landmarks(src, tgt)
+    doubled = Landmarks(lm.source, lm.target, weights=np.full(len(lm), 2.0))
+    a = Fairing(cache=False, form="thesis", max_iterations=3).run(src, tgt, doubled)
+    b = Fairing(cache=False, form="thesis", max_iterations=3, lambda2=200.0, lambda3=2.0).run(src, tgt, lm)
+    assert np.abs(a.faired_source.V - b.faired_source.V).max() < 1e-9

@@ -94,3 +94,19 @@ def test_landmark_weight_follows_the_stiffness_schedule():
     assert np.abs(fixed.fitted.V - annealed.fitted.V).max() > 1e-3     # the fixed weight pulls harder
     with pytest.raises(WorkbenchError, match="landmark_anneal"):
         FittingParams(landmark_anneal="yes")
+
+
+def test_pair_weights_scale_each_landmark_term():
+    from workbench.model import Landmarks
+    from workbench.stages.fitting import Fitting
+
+    source, target, lm = _bent_tube_pair()
+    run = lambda lm_, mu3: Fitting(cache=False, mu3=mu3, max_iterations=3).run(source, target, lm_, source)
+    K = len(lm)
+    doubled = run(Landmarks(lm.source, lm.target, weights=np.full(K, 2.0)), 5.0)
+    assert np.abs(doubled.fitted.V - run(lm, 10.0).fitted.V).max() < 1e-9    # w_k = 2 is mu3 x 2
+    heavy = np.ones(K)
+    heavy[2] = 100.0
+    plain, weighted = run(lm, 10.0), run(Landmarks(lm.source, lm.target, weights=heavy), 10.0)
+    gap = lambda res: float(np.linalg.norm(lm.source[2].position(res.fitted) - lm.target[2].position(target)))
+    assert gap(weighted) < 0.5 * gap(plain)                 # the heavy pair is met more closely

@@ -61,6 +61,9 @@ def _write(tmp_path, obj, name="lm.json"):
 
 
 def _same(a: Landmarks, b: Landmarks) -> bool:
+    if (a.weights is None) != (b.weights is None) or (a.weights is not None and
+                                                       a.weights.tobytes() != b.weights.tobytes()):
+        return False
     return len(a) == len(b) and all(
         p.face == q.face and p.barycentric.tobytes() == q.barycentric.tobytes()
         for side in ("source", "target") for p, q in zip(getattr(a, side), getattr(b, side)))
@@ -77,6 +80,20 @@ def test_round_trip_is_exact(tmp_path):
     assert obj["meta"] == {"made_by": "test", "seed": 3} and len(obj["pairs"]) == 60
     assert _same(load_landmarks(path2, SOURCE, TARGET), lm)
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_pair_weights_are_optional_and_round_trip(tmp_path):
+    pairs = _pairs(60)
+    assert load_landmarks(_write(tmp_path, pairs), SOURCE, TARGET).weights is None   # no key, no weights
+    pairs[3]["weight"] = 10
+    pairs[4]["weight"] = 0.25
+    lm = load_landmarks(_write(tmp_path, pairs), SOURCE, TARGET)
+    w = np.ones(60)
+    w[3], w[4] = 10.0, 0.25                                          # a pair without the key weighs 1
+    assert lm.weights.tolist() == w.tolist()
+    back = load_landmarks(save_landmarks(tmp_path / "w.json", lm), SOURCE, TARGET)
+    assert _same(back, lm)
+    assert [p.get("weight") for p in json.loads((tmp_path / "w.json").read_text())][2:5] == [1.0, 10.0, 0.25]
 
 
 def test_vertex_points_become_surface_points(tmp_path):
@@ -140,6 +157,11 @@ BAD = [
     (_delete([7, "source", "barycentric"]), r"pair 7: source: missing key 'barycentric'"),
     (_set([7, "source", "weight"], 1), r"pair 7: source: unknown key"),
     (_set([7, "note"], "x"), r"pair 7: unknown key\(s\) \['note'\]"),
+    (_set([5, "weight"], 0), r"pair 5: weight: expected a positive number, got 0"),
+    (_set([5, "weight"], -2.5), r"pair 5: weight: expected a positive number"),
+    (_set([5, "weight"], "3"), r"pair 5: weight: expected a positive number, got '3'"),
+    (_set([5, "weight"], True), r"pair 5: weight: expected a positive number, got True"),
+    (_set([5, "weight"], 10 ** 400), r"pair 5: weight: expected a positive number"),
     (_set([8, "source"], {"vertex": 1, "face": 0}), r"pair 8: source: a vertex point takes only"),
     (_set([8, "target"], [0, 1]), r"pair 8: target: expected \{'vertex': i\}"),
     (_set([8, "target"], {"point": 1}), r"pair 8: target: expected \{'vertex': i\}"),
@@ -257,7 +279,8 @@ def landmark_sets(draw):
         if d.min() < 1e-6:                          # two points on a shared edge or corner
             pts = [SurfacePoint(f, np.array([0.25, 0.25, 0.5])) for f in faces]
         out.append(pts)
-    return Landmarks(*out)
+    weights = draw(st.none() | st.lists(st.floats(1e-6, 1e6, allow_nan=False), min_size=k, max_size=k))
+    return Landmarks(*out, weights=weights)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -407,6 +430,7 @@ def test_auto_count_valid_and_deterministic(child_auto, source):
         validate_landmarks(lm, source, target)
     assert res.names[:6] == ("head_top", "left_hand_tip", "right_hand_tip", "left_foot_tip",
                              "right_foot_tip", "crotch")
+    assert lm.weights.tolist() == [1.0, 10.0, 10.0] + [1.0] * 57    # the hand tips are the surest points
     again = auto_landmarks(source, target, seed=0)
     assert _same(again, lm)
     other = auto_landmarks(source, target, seed=1)

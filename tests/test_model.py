@@ -112,3 +112,21 @@ def test_surface_points_and_landmarks():
         lm.positions(m, m)
     with pytest.raises(WorkbenchError, match="2 source points but 1"):
         Landmarks([p, v], [v])
+
+
+def test_landmark_weights_are_checked_read_only_and_kept_by_take():
+    m = Mesh(**TRI)
+    p, v = SurfacePoint(1, [0.25, 0.25, 0.5]), SurfacePoint.at_vertex(m, 3)
+    assert Landmarks([p, v], [v, p]).pair_weights().tolist() == [1.0, 1.0]
+    given = [2.0, 0.5]
+    lm = Landmarks([p, v], [v, p], weights=given)
+    given[0] = 99.0                                          # a copy is kept
+    assert lm.weights.tolist() == [2.0, 0.5] and not lm.weights.flags.writeable
+    assert lm.take([1, 0]).weights.tolist() == [0.5, 2.0] and lm.take([1]).source == (v,)
+    assert Landmarks([p, v], [v, p]).take([0]).weights is None
+    for bad, match in (([1.0], r"shape \(2,\)"), ([1.0, 0.0], "pair 1: weight must be a positive"),
+                       ([float("nan"), 1.0], "pair 0: weight"), (["a", 1], "weights must be numbers")):
+        with pytest.raises(WorkbenchError, match=match):
+            Landmarks([p, v], [v, p], weights=bad)
+    with pytest.raises(WorkbenchError, match="pair 2 out of range"):
+        lm.take([2])

@@ -611,16 +611,24 @@ class Landmarks:
     ----------
     source, target : sequence of SurfacePoint
         Pair ``k`` is ``(source[k], target[k])``; both sequences have the same length.
+    weights : (K,) array_like of float, optional
+        How much each pair counts, relative to the others (positive, finite;
+        ``None``: all 1). Every landmark term scales pair ``k`` by ``weights[k]``:
+        the alignment's least squares, the fairing's landmark gap and stability
+        and the fitting's landmark attraction; a term's own weight (``lambda2``,
+        ``mu3``) is still divided by the number of pairs ``K``.
 
     Examples
     --------
-    >>> p = SurfacePoint(0, [1, 0, 0])
-    >>> len(Landmarks([p, p], [p, p]))
-    2
+    >>> p, q = SurfacePoint(0, [1, 0, 0]), SurfacePoint(0, [0, 1, 0])
+    >>> lm = Landmarks([p, q], [p, q], weights=[1.0, 10.0])
+    >>> len(lm), lm.pair_weights().tolist(), lm.take([1]).pair_weights().tolist()
+    (2, [1.0, 10.0], [10.0])
     """
 
     source: tuple
     target: tuple
+    weights: np.ndarray | None = None
 
     def __post_init__(self):
         src, tgt = tuple(self.source), tuple(self.target)
@@ -631,9 +639,36 @@ class Landmarks:
                 raise WorkbenchError(f"Landmarks: pair {k}: expected two SurfacePoints")
         object.__setattr__(self, "source", src)
         object.__setattr__(self, "target", tgt)
+        if self.weights is not None:
+            try:
+                w = np.array(self.weights, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise WorkbenchError("Landmarks: weights must be numbers") from None
+            if w.shape != (len(src),):
+                raise WorkbenchError(f"Landmarks: weights must have shape ({len(src)},) (one per pair), "
+                                     f"got {w.shape}")
+            bad = np.flatnonzero(~(np.isfinite(w) & (w > 0)))
+            if len(bad):
+                raise WorkbenchError(f"Landmarks: pair {int(bad[0])}: weight must be a positive finite number, "
+                                     f"got {w[bad[0]]}")
+            w.setflags(write=False)
+            object.__setattr__(self, "weights", w)
 
     def __len__(self) -> int:
         return len(self.source)
+
+    def pair_weights(self) -> np.ndarray:
+        """``(K,) float64``: each pair's weight (ones when none were given)."""
+        return np.ones(len(self.source)) if self.weights is None else self.weights.copy()
+
+    def take(self, indices) -> "Landmarks":
+        """The pairs at `indices` (in that order), with their weights."""
+        idx = [int(i) for i in indices]
+        for i in idx:
+            if not 0 <= i < len(self.source):
+                raise WorkbenchError(f"Landmarks.take: pair {i} out of range [0, {len(self.source)})")
+        w = None if self.weights is None else self.weights[idx]
+        return Landmarks([self.source[i] for i in idx], [self.target[i] for i in idx], weights=w)
 
     def check_on(self, source_mesh: Mesh, target_mesh: Mesh) -> None:
         """Raise WorkbenchError (naming the pair) unless every point lies on its mesh."""

@@ -53,7 +53,7 @@ class AutoLandmarks(Stage):
     """``AutoLandmarks(n=60).run(source, target)`` -> landmarks found without user input."""
 
     name = "auto_landmarks"
-    version = 1
+    version = 2
     Params = AutoLandmarksParams
 
     @staticmethod

@@ -70,8 +70,7 @@ def truth_landmarks(pair: CorrespondencePair, k: int, *, seed: int = 0) -> tuple
 def _split(lm: Landmarks, every: int) -> tuple[Landmarks, Landmarks]:
     keep = [k for k in range(len(lm)) if k % every != every - 1]
     held = [k for k in range(len(lm)) if k % every == every - 1]
-    pick = lambda ks: Landmarks([lm.source[k] for k in ks], [lm.target[k] for k in ks])
-    return pick(keep), pick(held)
+    return lm.take(keep), lm.take(held)
 
 
 def _peer(method: str, pair: CorrespondencePair, lm: Landmarks, aligned: Mesh) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Similarity alignment (thesis section 3.2): move the source onto the target by its landmarks.
 
-``min_{s, R, t} sum_k ||s R r_k^s + t - r_k^t||^2`` in closed form (Horn, Hilden &
+``min_{s, R, t} sum_k w_k ||s R r_k^s + t - r_k^t||^2`` (``w_k`` the pairs' weights) in closed form (Horn, Hilden &
 Negahdaripour 1988, orthonormal matrices), applied to the whole source.
 """
 
@@ -57,7 +57,7 @@ class Alignment(Stage):
     """``Alignment(**params).run(source, target, landmarks)`` -> :class:`AlignmentResult`."""
 
     name = "alignment"
-    version = 1
+    version = 2
     Params = AlignmentParams
 
     @staticmethod
@@ -66,7 +66,7 @@ class Alignment(Stage):
             raise WorkbenchError(f"alignment: needs at least 3 landmark pairs, got {len(landmarks)}")
         rs, rt = landmarks.positions(source, target)
         T = similarity(rs, rt, scale=p.scale, rotation=p.rotation, translation=p.translation,
-                       reflection=p.reflection)
+                       reflection=p.reflection, weights=landmarks.pair_weights())
         aligned = dataclasses.replace(source.with_vertices(T.apply(source.V)), name=f"aligned({source.name})")
         return AlignmentResult(aligned=aligned, transform=T,
                                residual=np.linalg.norm(T.apply(rs) - rt, axis=1),

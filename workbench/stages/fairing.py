@@ -3,11 +3,12 @@
 Both meshes are smoothed at once while their landmarks are pulled together:
 
     E_fair(x_s, x_t) = l1 / (sum A_s + sum A_t) * [sum_i A_i ||Lap x_i^s||^2 + sum_j A_j ||Lap x_j^t||^2]
-                     + l2 / K * sum_k ||r_k^s - r_k^t||^2
-                     + l3 / K * sum_k ||(r_k^s + r_k^t)/2 - (rbar_k^s + rbar_k^t)/2||^2
+                     + l2 / K * sum_k w_k ||r_k^s - r_k^t||^2
+                     + l3 / K * sum_k w_k ||(r_k^s + r_k^t)/2 - (rbar_k^s + rbar_k^t)/2||^2
 
 with ``Lap = M^-1 L``, ``r_k`` the landmarks (barycentric combinations of
-vertices) and ``rbar`` the landmarks of the previous outer iteration. Outer
+vertices), ``w_k`` the pairs' weights (1 unless :class:`~workbench.model.Landmarks`
+carries others) and ``rbar`` the landmarks of the previous outer iteration. Outer
 iterations repeat until the landmarks stop moving (a tolerance and a cap).
 
 Two forms:
@@ -144,7 +145,7 @@ class Fairing(Stage):
     """
 
     name = "fairing"
-    version = 2
+    version = 3
     Params = FairingParams
 
     @staticmethod
@@ -157,6 +158,7 @@ class Fairing(Stage):
         ns, nt = len(Xs), len(Xt)
         Ss, St = landmark_matrix(landmarks.source, source), landmark_matrix(landmarks.target, target)
         K = Ss.shape[0]
+        w_pairs = landmarks.pair_weights()                      # (K,), ones unless the pairs carry weights
         As, At = vertex_areas(Xs, source.F, preset=p.preset), vertex_areas(Xt, target.F, preset=p.preset)
         area_sum = float(As.sum() + At.sum())
         # E_fair over x = [x_s; x_t] as least-squares terms (values exact to rounding):
@@ -168,7 +170,7 @@ class Fairing(Stage):
         Q = solvers.QuadraticEnergy
         fixed = (Q.least_squares(Lap, np.zeros((ns + nt, 3)), weights=(p.lambda1 / area_sum) * areas,
                                  name="smoothness")
-                 + Q.least_squares(D, np.zeros((K, 3)), weights=np.full(K, p.lambda2 / K), name="landmark gap"))
+                 + Q.least_squares(D, np.zeros((K, 3)), weights=(p.lambda2 / K) * w_pairs, name="landmark gap"))
         if p.form == "flow":
             # backward Euler on the bi-Laplacian flow: waves of length `wavelength` halved per step
             k4 = (2 * np.pi / p.wavelength) ** 4
@@ -181,7 +183,7 @@ class Fairing(Stage):
         from .. import progress
         pbar = progress.bar("fairing", p.max_iterations)
         for it in range(p.max_iterations):
-            energy = fixed + Q.least_squares(T, R_prev, weights=np.full(K, p.lambda3 / K), name="landmark stay")
+            energy = fixed + Q.least_squares(T, R_prev, weights=(p.lambda3 / K) * w_pairs, name="landmark stay")
             if p.form == "flow":
                 proximity = Q.least_squares(sp.identity(ns + nt, format="csr"), X, weights=proximity_w,
                                             name="proximity")

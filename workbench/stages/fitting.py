@@ -1,11 +1,12 @@
 """Fitting (thesis section 3.4): deform the faired source B_s onto the faired target B_t.
 
     E_fit(x) = m1 / sum A * sum_i A_i ||Lap x_i - delta_i||^2 + m2 / n * sum_i ||x_i - c_i||^2
-             + m3 / K * sum_k ||r_k^s - rbar_k^t||^2
+             + m3 / K * sum_k w_k ||r_k^s - rbar_k^t||^2
 
 ``Lap = M^-1 L`` of B_s (fixed), ``delta_i`` the Laplacian coordinates of B_s,
 ``c_i`` the closest point of ``x_i`` on B_t (recomputed every outer
-iteration, libigl AABB tree) and ``rbar^t`` the target landmarks on B_t.
+iteration, libigl AABB tree), ``rbar^t`` the target landmarks on B_t and ``w_k``
+the pairs' weights (1 unless :class:`~workbench.model.Landmarks` carries others).
 For fixed ``c`` the energy is quadratic with a constant operator, so one
 factorisation serves every outer iteration.
 
@@ -230,7 +231,7 @@ class Fitting(Stage):
     """
 
     name = "fitting"
-    version = 5
+    version = 6
     Params = FittingParams
 
     @staticmethod
@@ -275,7 +276,7 @@ class Fitting(Stage):
         query = ClosestPointQuery(Xt, target.F)
         distances, energies, infos = [], [], []
         it = 0
-        landmark_term = Q.least_squares(S_n, R_t, weights=np.full(K, p.mu3 / K), name="landmarks")
+        landmark_term = Q.least_squares(S_n, R_t, weights=(p.mu3 / K) * landmarks.pair_weights(), name="landmarks")
         w_closest = np.full(n, p.mu2 / n)
         from .. import progress
         total = len(p.anneal) * p.max_iterations

@@ -22,6 +22,8 @@ A JSON list of pairs, or an object ``{"pairs": [...], "meta": {...}}``::
       ...
     ]
 
+A pair may also carry ``"weight": w`` (a positive number, 1 when left out): how
+much it counts against the others in every landmark term (:class:`~workbench.model.Landmarks`).
 A point is ``{"vertex": i}`` (it becomes :meth:`SurfacePoint.at_vertex`) or
 ``{"face": f, "barycentric": [a, b, c]}`` (``a, b, c >= 0`` summing to 1 to
 1e-6, the tolerance of :class:`~workbench.model.SurfacePoint`). Pairs are
@@ -84,6 +86,14 @@ measured relative to ``sqrt(surface area)``.
    six named anchors. The ``seed`` shifts the levels and angles of the pool
    (``numpy.random.default_rng(seed)``), so different seeds give different,
    equally valid sets (useful for leave-out checks).
+8. **Weights**: the two hand tips get weight 10, every other pair 1
+   (:class:`~workbench.model.Landmarks` ``weights``). A middle fingertip is
+   the surest point found (0.0-0.1 % of the height off on every benchmark
+   pair; foot tips are up to 2 % off on a toeless topology, the head top up
+   to 2.2 %, points on cross-sections 0.2-2 %). Measured on twelve pairs
+   (automatic landmarks, the fit's mean error): the tall heavy man 0.197 ->
+   0.118 % and 0.152 -> 0.123 %, the muscular man 0.256 -> 0.165 % and
+   0.286 -> 0.155 %; the women and the child by -0.024 to +0.008 points.
 
 Meshes with several components: only the one of largest area is used
 (logged); coincident vertices (seams) are welded for the geodesics;
@@ -286,7 +296,7 @@ def parse_landmarks(obj, source_mesh: Mesh, target_mesh: Mesh, *, path=None) -> 
         pairs = obj
     else:
         raise WorkbenchError(f"{top}, got {type(obj).__name__}", path=path)
-    src, tgt = [], []
+    src, tgt, weights = [], [], []
     for k, pair in enumerate(pairs):
         where = f"pair {k}"
         if not isinstance(pair, dict):
@@ -295,13 +305,21 @@ def parse_landmarks(obj, source_mesh: Mesh, target_mesh: Mesh, *, path=None) -> 
         for key in ("source", "target"):
             if key not in pair:
                 raise WorkbenchError(f"missing key {key!r}", path=path, where=where)
-        unknown = sorted(set(pair) - {"source", "target"}, key=str)
+        unknown = sorted(set(pair) - {"source", "target", "weight"}, key=str)
         if unknown:
-            raise WorkbenchError(f"unknown key(s) {unknown} (expected 'source' and 'target')",
-                                 path=path, where=where)
+            raise WorkbenchError(f"unknown key(s) {unknown} (expected 'source', 'target' and optionally "
+                                 "'weight')", path=path, where=where)
         src.append(_parse_point(pair["source"], source_mesh, path, f"{where}: source"))
         tgt.append(_parse_point(pair["target"], target_mesh, path, f"{where}: target"))
-    landmarks = Landmarks(src, tgt)
+        w = pair.get("weight", 1.0)
+        try:
+            wf = float(w) if _is_number(w) else math.nan
+        except OverflowError:                       # an integer beyond float range
+            wf = math.inf
+        if not (math.isfinite(wf) and wf > 0):
+            raise WorkbenchError(f"weight: expected a positive number, got {_short(w)}", path=path, where=where)
+        weights.append(wf)
+    landmarks = Landmarks(src, tgt, weights=weights if any("weight" in p for p in pairs) else None)
     validate_landmarks(landmarks, source_mesh, target_mesh, path=path)
     return landmarks
 
@@ -377,8 +395,10 @@ def format_landmarks(landmarks: Landmarks, *, meta: dict | None = None) -> str:
     """
     if not isinstance(landmarks, Landmarks):
         raise WorkbenchError(f"format_landmarks: expected Landmarks, got {type(landmarks).__name__}")
-    lines = [json.dumps({"source": _point_json(a), "target": _point_json(b)}, allow_nan=False)
-             for a, b in zip(landmarks.source, landmarks.target)]
+    w = landmarks.weights
+    lines = [json.dumps({"source": _point_json(a), "target": _point_json(b)}
+                        | ({} if w is None else {"weight": float(w[k])}), allow_nan=False)
+             for k, (a, b) in enumerate(zip(landmarks.source, landmarks.target))]
     body = "[\n" + ",\n".join("  " + ln for ln in lines) + ("\n]" if lines else "]")
     if meta is None:
         return body + "\n"
@@ -1097,6 +1117,10 @@ def _candidates(body: _Body, plan: _Plan) -> dict:
 
 _ANCHORS = ("head_top", "left_hand_tip", "right_hand_tip", "left_foot_tip", "right_foot_tip", "crotch")
 
+# Pair weights (step 8 of the module docstring): the middle fingertips are found to 0.0-0.1 % of the
+# height on every benchmark pair, the other points are 0.2-2 % off.
+_TIP_WEIGHTS = {"left_hand_tip": 10.0, "right_hand_tip": 10.0}
+
 
 @dataclass(frozen=True, eq=False)
 class AutoLandmarks:
@@ -1200,7 +1224,8 @@ def auto_landmarks_detailed(source_mesh: Mesh, target_mesh: Mesh, *, n: int = 60
             out.append(SurfacePoint(int(surf.face_ids[face]), bary / bary.sum()))
         return out
 
-    lm = Landmarks(points(cands[0], src_s), points(cands[1], tgt_s))
+    weights = [_TIP_WEIGHTS.get(k, 1.0) for k in sel]
+    lm = Landmarks(points(cands[0], src_s), points(cands[1], tgt_s), weights=weights)
     validate_landmarks(lm, source_mesh, target_mesh)
     seconds = time.perf_counter() - t0
     logger.info("auto_landmarks: %d pairs from %d candidates in %.2f s", n, n_cand, seconds)
