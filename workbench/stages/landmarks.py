@@ -93,7 +93,9 @@ measured relative to ``sqrt(surface area)``.
    to 2.2 %, points on cross-sections 0.2-2 %). Measured on twelve pairs
    (automatic landmarks, the fit's mean error): the tall heavy man 0.197 ->
    0.118 % and 0.152 -> 0.123 %, the muscular man 0.256 -> 0.165 % and
-   0.286 -> 0.155 %; the women and the child by -0.024 to +0.008 points.
+   0.286 -> 0.155 %; the women and the child by -0.024 to +0.008 points
+   (with ``seed=1``: the tall man 0.188 -> 0.115 % and 0.141 -> 0.123 %, the
+   short thin woman 0.189 -> 0.209 % and 0.218 -> 0.224 %).
 
 Meshes with several components: only the one of largest area is used
 (logged); coincident vertices (seams) are welded for the geodesics;
