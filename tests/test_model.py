@@ -130,3 +130,10 @@ def test_landmark_weights_are_checked_read_only_and_kept_by_take():
             Landmarks([p, v], [v, p], weights=bad)
     with pytest.raises(WorkbenchError, match="pair 2 out of range"):
         lm.take([2])
+
+
+def test_docstring_examples_run():
+    import doctest
+    import workbench.model as model
+    result = doctest.testmod(model)
+    assert result.attempted >= 10 and result.failed == 0
