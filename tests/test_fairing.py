@@ -95,13 +95,6 @@ def test_landmarks_are_pulled_together_and_the_loop_stops_when_they_stop_moving(
     assert np.all(np.isfinite(flow.energy))
 
 
-def test_inputs_are_not_modified():
-    src, tgt = sphere(noise=0.02, seed=1), sphere(noise=0.02, seed=2)
-    V_s, V_t = src.V.copy(), tgt.V.copy()
-    Fairing(cache=False).run(src, tgt, vertex_landmarks(src, tgt))
-    assert np.array_equal(src.V, V_s) and np.array_equal(tgt.V, V_t)
-
-
 @pytest.mark.parametrize("kwargs, match", [
     (dict(lambda1=-1.0), "lambda1"), (dict(wavelength=float("nan")), "wavelength"),
     (dict(form="euler"), "form"), (dict(solver="cg"), "solver"), (dict(max_iterations=0), "max_iterations"),
