@@ -186,6 +186,16 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def _as_float(x) -> float:
+    """A JSON number as a float: inf for an integer beyond the float range, nan for a non-number."""
+    if not _is_number(x):
+        return math.nan
+    try:
+        return float(x)
+    except OverflowError:
+        return math.inf
+
+
 def _short(value, limit: int = 60) -> str:
     """A repr cut to `limit` characters (for messages about user values)."""
     try:
@@ -230,10 +240,7 @@ def _parse_point(obj, mesh: Mesh, path, where: str) -> SurfacePoint:
             raise fail(f"face {_short(f)} out of range (the mesh has {mesh.n_faces} faces)")
         if not isinstance(b, list) or len(b) != 3 or not all(_is_number(x) for x in b):
             raise fail(f"barycentric: expected a list of 3 numbers, got {_short(b)}")
-        try:
-            bf = [float(x) for x in b]
-        except OverflowError:               # an integer beyond the float range
-            bf = [math.inf]
+        bf = [_as_float(x) for x in b]
         if not all(math.isfinite(x) for x in bf):
             raise fail(f"barycentric: expected finite numbers, got {_short(b)}")
         if min(bf) < -_BARY_NEG_TOL:
@@ -314,10 +321,7 @@ def parse_landmarks(obj, source_mesh: Mesh, target_mesh: Mesh, *, path=None) -> 
         src.append(_parse_point(pair["source"], source_mesh, path, f"{where}: source"))
         tgt.append(_parse_point(pair["target"], target_mesh, path, f"{where}: target"))
         w = pair.get("weight", 1.0)
-        try:
-            wf = float(w) if _is_number(w) else math.nan
-        except OverflowError:                       # an integer beyond float range
-            wf = math.inf
+        wf = _as_float(w)
         if not (math.isfinite(wf) and wf > 0):
             raise WorkbenchError(f"weight: expected a positive number, got {_short(w)}", path=path, where=where)
         weights.append(wf)
