@@ -398,8 +398,9 @@ def _summary_rows(jobs: list, outcomes: list) -> "pd.DataFrame":  # noqa: F821
                        seconds_save=v["seconds_save"], cpu_seconds=v["cpu_seconds"], peak_mb=v["peak_mb"],
                        residual_mean=rep["quality"]["correspondence_residual_mean"])
             for stage, sec in rep["seconds"].items():
-                key = "landmarks" if stage.startswith("landmarks") else stage.replace(" ", "_")
-                row[f"seconds_{key}"] = float(sec)
+                key = "landmarks" if stage.startswith("landmarks") else stage.split(" (")[0].replace(" ", "_")
+                before = row.get(f"seconds_{key}", float("nan"))     # a refit's seconds add to its stage's
+                row[f"seconds_{key}"] = float(sec) + (0.0 if np.isnan(before) else before)
         rows.append(row)
     df = pd.DataFrame(rows)
     for c in ("vertices", "faces", "landmarks"):

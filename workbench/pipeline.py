@@ -23,6 +23,7 @@ from .stages.base import Stage
 from .stages.correspondence import FinalModel, FinalModelParams, FinalModelResult
 from .stages.fairing import Fairing, FairingParams, FairingResult
 from .stages.fitting import Fitting, FittingParams, FittingResult
+from .stages.refinement import Refinement, RefinementParams
 
 __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams",
            "AUTO_LANDMARK_MU3"]
@@ -72,10 +73,17 @@ class CorrespondenceResult:
         Source topology, target shape.
     aligned, faired_source, faired_target, fitted : Mesh
     landmarks : Landmarks
+        The pairs given or found.
     alignment, fairing, fitting, final : stage results (with their histories)
+        Of the last fit.
     timings : pandas.DataFrame
         One row per stage: ``seconds`` (this call: a cache hit is fast), ``cached``,
         ``computed_seconds`` (what computing the stage took, also for a cache hit), vertex counts.
+        A refit's rows are labelled ``"alignment (refit)"`` and so on.
+    refined_landmarks : Landmarks or None
+        The pairs of the last refit (:mod:`workbench.stages.refinement`), None without one.
+    first_fit : Mesh or None
+        The first fit's new source when refits followed it, else None.
     """
 
     new_source: Mesh
@@ -89,11 +97,13 @@ class CorrespondenceResult:
     fitting: FittingResult
     final: FinalModelResult
     timings: pd.DataFrame = field(repr=False)
+    refined_landmarks: Landmarks | None = None
+    first_fit: Mesh | None = None
 
 
 _STAGE_PARAMS = {"alignment": AlignmentParams, "fairing": FairingParams, "fitting": FittingParams,
                  "final": FinalModelParams,
-                 "landmarks": AutoLandmarksParams}
+                 "landmarks": AutoLandmarksParams, "refinement": RefinementParams}
 
 
 def _route(params: dict, table: dict | None = None, *, who: str = "correspond") -> dict:
@@ -130,6 +140,10 @@ class Pipeline:
         self.fitting_auto = self.fitting if "mu3" in routed["fitting"] else Fitting(
             dataclasses.replace(self.fitting.params, mu3=AUTO_LANDMARK_MU3), cache=cache)
         self.final = FinalModel(FinalModelParams(**routed["final"]), cache=cache)
+        # estimated landmarks are refined from the first fit and fitted again, more strongly
+        self.refinement = Refinement(RefinementParams(**routed["refinement"]), cache=cache)
+        self.fitting_refined = Fitting(dataclasses.replace(self.fitting.params,
+                                                           mu3=self.refinement.params.refine_mu3), cache=cache)
 
     def _landmarks(self, landmarks, source: Mesh, target: Mesh) -> tuple[Landmarks, dict]:
         t0 = time.perf_counter()
@@ -164,21 +178,35 @@ class Pipeline:
         rows = []
         lm, row = self._landmarks(landmarks, source, target)
         rows.append(row)
-        al, row = self._timed(self.alignment, "alignment", source, target, lm)
-        rows.append(row)
-        fa, row = self._timed(self.fairing, "fairing", al.aligned, target, lm)
-        rows.append(row)
-        fitting = self.fitting_auto if isinstance(landmarks, str) and landmarks == "auto" else self.fitting
-        fi, row = self._timed(fitting, "fitting", fa.faired_source, fa.faired_target, lm, al.aligned)
-        rows.append(row)
-        fm, row = self._timed(self.final, "final model", fi.fitted, fa.faired_target, target)
-        rows.append(row)
+        automatic = isinstance(landmarks, str) and landmarks == "auto"
+        fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "")
+        first, refined = None, None
+        for k in range(self.refinement.params.passes(automatic)):
+            first = fit["final"].new_source if first is None else first
+            ref, row = self._timed(self.refinement, "landmarks (refined)", lm, source, fit["final"].new_source, target)
+            rows.append(row)
+            refined = ref.landmarks
+            fit = self._fit(source, target, refined, self.fitting_refined, rows, " (refit)")
         timings = _timings(rows)
         timings["source_vertices"] = source.n_vertices
         timings["target_vertices"] = target.n_vertices
+        al, fa, fi, fm = fit["alignment"], fit["fairing"], fit["fitting"], fit["final"]
         return CorrespondenceResult(new_source=fm.new_source, aligned=al.aligned, faired_source=fa.faired_source,
                                     faired_target=fa.faired_target, fitted=fi.fitted, landmarks=lm,
-                                    alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings)
+                                    alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings,
+                                    refined_landmarks=refined, first_fit=first)
+
+    def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str) -> dict:
+        """Alignment, fairing, fitting and final model with these landmarks; appends the timing rows."""
+        al, row = self._timed(self.alignment, "alignment" + label, source, target, lm)
+        rows.append(row)
+        fa, row = self._timed(self.fairing, "fairing" + label, al.aligned, target, lm)
+        rows.append(row)
+        fi, row = self._timed(fitting, "fitting" + label, fa.faired_source, fa.faired_target, lm, al.aligned)
+        rows.append(row)
+        fm, row = self._timed(self.final, "final model" + label, fi.fitted, fa.faired_target, target)
+        rows.append(row)
+        return {"alignment": al, "fairing": fa, "fitting": fi, "final": fm}
 
 
 def _timings(rows: list) -> pd.DataFrame:
@@ -226,12 +254,16 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         Stage parameters, flat (``lambda1=0.2, mu1=10, form="thesis"``) or by stage
         (``fairing={...}``, ``fitting=FittingParams(...)``). A flat name that several
         stages have (``preset``, ``solver``, ``tol``, ``max_iterations``) sets all of
-        them; a by-stage value wins over a flat one.
+        them; a by-stage value wins over a flat one. ``refine_passes`` (default: 1 for
+        ``"auto"``, 0 for given landmarks), ``refine_points`` and ``refine_mu3`` set the
+        refits (:mod:`workbench.stages.refinement`): each re-estimates the landmarks
+        from the last fit and runs alignment, fairing, fitting and final model again.
 
     Returns
     -------
     CorrespondenceResult
         ``.new_source`` (source topology, target shape), ``.aligned``, ``.faired_source``,
-        ``.faired_target``, ``.fitted``, ``.timings`` and every stage's result.
+        ``.faired_target``, ``.fitted``, ``.timings`` and every stage's result (of the last
+        fit); after a refit also ``.refined_landmarks`` and ``.first_fit``.
     """
     return Pipeline(cache=cache, **params).run(source_mesh, target_mesh, landmarks)

@@ -120,10 +120,13 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
         stage_seconds = {}
         if method == "workbench":
             from ..pipeline import AUTO_LANDMARK_MU3
-            weight = {"mu3": AUTO_LANDMARK_MU3} if landmarks == "auto" else {}   # as correspond(.., "auto")
+            # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs
+            weight = {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1} if landmarks == "auto" else {}
             res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
             X = res.new_source.V
-            stage_seconds = {f"s_{r.stage.split(' ')[0]}": r.seconds for r in res.timings.itertuples()}
+            for r in res.timings.itertuples():                 # a refit's seconds add to its stage's
+                key = f"s_{r.stage.split(' ')[0]}"
+                stage_seconds[key] = stage_seconds.get(key, 0.0) + r.seconds
         else:
             X = _peer(method, pair, lm, aligned)
         seconds = time.perf_counter() - t1
