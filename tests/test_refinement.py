@@ -127,6 +127,12 @@ def test_pipeline_refits_with_refined_pairs_and_reports_both_fits():
                                           "landmarks (refined)", "alignment (refit)", "fairing (refit)",
                                           "fitting (refit)", "final model (refit)"]
     assert res.landmarks is noisy and len(res.refined_landmarks) == len(noisy) + 200
+    from workbench.pipeline import stage_seconds
+    seconds = stage_seconds(res.timings)                     # the refit's rows added to their stage's
+    assert list(seconds) == ["landmarks", "alignment", "fairing", "fitting", "final model"]
+    t = res.timings.set_index("stage")["seconds"]
+    assert seconds["fitting"] == pytest.approx(t["fitting"] + t["fitting (refit)"])
+    assert seconds["landmarks"] == pytest.approx(t["landmarks"] + t["landmarks (refined)"])
     first = correspondence_errors(res.first_fit.V, p.truth, p.height)["mean"]
     refit = correspondence_errors(res.new_source.V, p.truth, p.height)["mean"]
     assert refit < first

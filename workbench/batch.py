@@ -381,6 +381,8 @@ def _check_source(source):
 def _summary_rows(jobs: list, outcomes: list) -> "pd.DataFrame":  # noqa: F821
     import pandas as pd
 
+    from .pipeline import stage_seconds
+
     rows = []
     for job, o in zip(jobs, outcomes):
         row = {"target": job.stem, "ok": bool(o.ok), "error": o.error.splitlines()[0] if o.error else "",
@@ -397,10 +399,8 @@ def _summary_rows(jobs: list, outcomes: list) -> "pd.DataFrame":  # noqa: F821
                        seconds_load=v["seconds_load"], seconds_transfer=v["seconds_transfer"],
                        seconds_save=v["seconds_save"], cpu_seconds=v["cpu_seconds"], peak_mb=v["peak_mb"],
                        residual_mean=rep["quality"]["correspondence_residual_mean"])
-            for stage, sec in rep["seconds"].items():
-                key = "landmarks" if stage.startswith("landmarks") else stage.split(" (")[0].replace(" ", "_")
-                before = row.get(f"seconds_{key}", float("nan"))     # a refit's seconds add to its stage's
-                row[f"seconds_{key}"] = float(sec) + (0.0 if np.isnan(before) else before)
+            for stage, sec in stage_seconds(rep["seconds"]).items():      # a refit's added to its stage's
+                row[f"seconds_{stage.replace(' ', '_')}"] = sec
         rows.append(row)
     df = pd.DataFrame(rows)
     for c in ("vertices", "faces", "landmarks"):

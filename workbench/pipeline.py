@@ -218,6 +218,30 @@ def _timings(rows: list) -> pd.DataFrame:
     return t
 
 
+def stage_seconds(timings) -> dict:
+    """Seconds per stage from a timings table, a refit's rows added to their stage's.
+
+    `timings` is a table with ``stage`` and ``seconds`` columns (``.timings`` of a
+    result) or a ``{label: seconds}`` dict (a report's ``"seconds"``). A label's
+    qualifier in brackets is dropped (``"fitting (refit)"`` counts as ``"fitting"``,
+    ``"landmarks (auto)"`` as ``"landmarks"``); stages keep their order.
+
+    Examples
+    --------
+    >>> t = pd.DataFrame({"stage": ["fitting", "landmarks (refined)", "fitting (refit)"], "seconds": [1.0, 0.5, 2.0]})
+    >>> stage_seconds(t)
+    {'fitting': 3.0, 'landmarks': 0.5}
+    >>> stage_seconds({"landmarks (auto)": 0.25, "alignment": 0.5})
+    {'landmarks': 0.25, 'alignment': 0.5}
+    """
+    out: dict = {}
+    rows = timings.items() if isinstance(timings, dict) else zip(timings["stage"], timings["seconds"])
+    for stage, seconds in rows:
+        key = str(stage).split(" (")[0]
+        out[key] = out.get(key, 0.0) + float(seconds)
+    return out
+
+
 def _checked(mesh: Mesh, what: str) -> Mesh:
     """Refuse what the method cannot live with; drop unreferenced vertices (logged, with a map back).
 

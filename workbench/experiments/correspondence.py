@@ -124,9 +124,8 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
             weight = {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1} if landmarks == "auto" else {}
             res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
             X = res.new_source.V
-            for r in res.timings.itertuples():                 # a refit's seconds add to its stage's
-                key = f"s_{r.stage.split(' ')[0]}"
-                stage_seconds[key] = stage_seconds.get(key, 0.0) + r.seconds
+            from ..pipeline import stage_seconds as by_stage
+            stage_seconds = {f"s_{k.split(' ')[0]}": v for k, v in by_stage(res.timings).items()}
         else:
             X = _peer(method, pair, lm, aligned)
         seconds = time.perf_counter() - t1

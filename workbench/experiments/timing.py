@@ -534,7 +534,7 @@ def run_case(case: TimingCase, *, solver: str = "lbfgs", what: str = "transfer")
         the start), ``pid``, ``threads`` (OMP/OPENBLAS/MKL_NUM_THREADS).
     """
     from ..metrics import correspondence_errors
-    from ..pipeline import Pipeline
+    from ..pipeline import Pipeline, stage_seconds
     from ..transfer import TransferPipeline
 
     if solver not in ("lbfgs", "direct"):
@@ -553,10 +553,7 @@ def run_case(case: TimingCase, *, solver: str = "lbfgs", what: str = "transfer")
         wall = time.perf_counter() - t0
     row = {"source_vertices": case.source.mesh.n_vertices, "target_vertices": case.target.n_vertices,
            "what": what, "solver": solver}
-    seconds = {}
-    for r in res.timings.itertuples():                         # a refit's seconds add to its stage's
-        stage = str(r.stage).split(" (")[0]
-        seconds[stage] = seconds.get(stage, 0.0) + float(r.seconds)
+    seconds = stage_seconds(res.timings)                       # a refit's seconds add to its stage's
     for stage, s in seconds.items():
         row[f"s_{_col(stage)}"] = s
     row["s_correspondence"] = sum(seconds.get(s, 0.0) for s in CORRESPONDENCE_STAGES)
