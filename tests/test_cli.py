@@ -111,6 +111,12 @@ def test_transfer_command_from_the_makehuman_exporter(demo_out, tmp_path, capsys
     assert c.motion.n_frames == s.motion.n_frames
     rep = json.loads((out / "report.json").read_text())
     assert rep["landmarks"] >= 50 and rep["max_influences"] == 4
+    assert "fitting (refit)" in capsys.readouterr().out         # automatic landmarks are refined once
+    assert main(["transfer", "--source", str(src / "character.dae"), "--motion", str(src / "character.bvh"),
+                 "--target", str(demo_out / "child" / "character.obj"), "--auto-landmarks",
+                 "--refine-passes", "0", "--out", str(tmp_path / "t0")]) == 0
+    printed = capsys.readouterr().out
+    assert "fitting" in printed and "(refit)" not in printed
 
 
 def test_demo_character_reads_back_in_pycollada_and_assimp(demo_out):

@@ -812,6 +812,9 @@ def add_batch_parser(subparsers):
     p.add_argument("--skin-method", default=None, choices=["thesis", "inpainting", "closest"])
     p.add_argument("--orientation", default=None, choices=["fit", "none"])
     p.add_argument("--max-influences", type=int, default=None)
+    p.add_argument("--refine-passes", type=int, default=None,
+                   help="refits with landmarks re-estimated from the last fit (default: 1 with "
+                        "--auto-landmarks, 0 with --landmarks-dir)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_batch)
     return p
@@ -849,7 +852,8 @@ def run_batch_args(args) -> tuple:
 
     out = Path(args.out)
     params = {k: v for k, v in (("method", args.skin_method), ("mode", args.orientation),
-                                ("max_influences", args.max_influences)) if v is not None}
+                                ("max_influences", args.max_influences),
+                                ("refine_passes", args.refine_passes)) if v is not None}
     cache = not args.no_cache
     if args.makehuman_variants is not None:
         given = [o for o, v in (("--source", args.source), ("--skeleton", args.skeleton),

@@ -163,7 +163,8 @@ def _cmd_transfer(args) -> int:
         import dataclasses
         target = dataclasses.replace(target, name=Path(args.target).stem)
     landmarks = "auto" if args.auto_landmarks else args.landmarks
-    params = {"method": args.skin_method, "max_influences": args.max_influences, "mode": args.orientation}
+    params = {"method": args.skin_method, "max_influences": args.max_influences, "mode": args.orientation,
+              "refine_passes": args.refine_passes}
     t0 = time.perf_counter()
     r = transfer(source, target, landmarks=landmarks, cache=not args.no_cache, **params)
     paths = r.save(args.out, overwrite=args.overwrite, inputs=inputs)
@@ -258,6 +259,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--skin-method", default="thesis", choices=["thesis", "inpainting", "closest"])
     tr.add_argument("--orientation", default="fit", choices=["fit", "none"])
     tr.add_argument("--max-influences", type=int, default=4)
+    tr.add_argument("--refine-passes", type=int, default=None,
+                    help="refits with landmarks re-estimated from the last fit (default: 1 with "
+                         "--auto-landmarks, 0 with --landmarks)")
     tr.add_argument("--no-cache", action="store_true", help="recompute every stage")
     tr.set_defaults(func=_cmd_transfer)
 
