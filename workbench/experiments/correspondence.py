@@ -94,7 +94,7 @@ def _peer(method: str, pair: CorrespondencePair, lm: Landmarks, aligned: Mesh) -
 def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_landmarks: int = 60,
              held_every: int = 6, seed: int = 0, cache: bool = False) -> tuple[list, dict]:
     """Run every method on one pair; returns table rows and the per-vertex errors per method."""
-    from ..pipeline import correspond
+    from ..pipeline import AUTO_LANDMARK_MU3, correspond, stage_seconds
     from ..stages.alignment import Alignment
 
     n_total = int(round(n_landmarks * held_every / (held_every - 1)))
@@ -117,15 +117,13 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
     for method in methods:
         tracemalloc.start()
         t1 = time.perf_counter()
-        stage_seconds = {}
+        per_stage = {}
         if method == "workbench":
-            from ..pipeline import AUTO_LANDMARK_MU3
             # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs
             weight = {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1} if landmarks == "auto" else {}
             res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
             X = res.new_source.V
-            from ..pipeline import stage_seconds as by_stage
-            stage_seconds = {f"s_{k.split(' ')[0]}": v for k, v in by_stage(res.timings).items()}
+            per_stage = {f"s_{k.split(' ')[0]}": v for k, v in stage_seconds(res.timings).items()}
         else:
             X = _peer(method, pair, lm, aligned)
         seconds = time.perf_counter() - t1
@@ -136,7 +134,7 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
         rows.append({
             "pair": pair.name, "landmarks": landmarks, "method": method,
             "source_vertices": pair.source.n_vertices, "target_vertices": pair.target.n_vertices,
-            "n_landmarks": len(lm), "seconds": seconds, "s_landmarks_found": t_landmarks, **stage_seconds,
+            "n_landmarks": len(lm), "seconds": seconds, "s_landmarks_found": t_landmarks, **per_stage,
             "peak_MiB": peak / 2**20, "mean_%": err["mean"], "p95_%": err["p95"], "max_%": err["max"],
             "heldout_%": held_err, "flipped": flipped_triangles(pair.truth, X, pair.source.F),
             "lr_swap_%": left_right_swaps(X, pair.truth, lateral),

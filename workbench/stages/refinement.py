@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import WorkbenchError
-from ..geometry.closest import ClosestPointQuery
+from ..geometry.closest import ClosestPointQuery, evaluate
 from ..model import Landmarks, Mesh, SurfacePoint
 from .base import Stage
 
@@ -144,7 +144,7 @@ def refined_landmarks(landmarks: Landmarks, source: Mesh, new_source: Mesh, targ
     # each source point's image on the fit's result, snapped onto the target's surface
     faces = np.array([p.face for p in src])
     bary = np.array([p.barycentric for p in src])
-    images = np.einsum("kj,kjd->kd", bary, new_source.V[new_source.F[faces]])
+    images = evaluate(new_source, faces, bary)
     cp = ClosestPointQuery(target.V, target.F).query(images)
     b = np.clip(cp.barycentric, 0.0, None)
     b /= b.sum(axis=1, keepdims=True)
