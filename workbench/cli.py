@@ -12,7 +12,7 @@
                                    the correspondence benchmark: tables and plots in reports/
 ``workbench experiments transfer [--out reports] [--skin ...] [--orientation fit none]``
                                    skeleton, skin and motion against the variants' true rigs
-``workbench experiments timing | figures | all``
+``workbench experiments timing | figures | characters | all``
                                    timing vs vertices (thesis Fig. 6.9, 6.20), the thesis' figures,
                                    everything + reports/index.md
 ``workbench batch --source SRC.dae --targets DIR --out DIR [--scheduler ADDRESS] [--workers 2]``
@@ -309,11 +309,13 @@ def build_parser() -> argparse.ArgumentParser:
     trb.add_argument("--n-landmarks", type=int, default=60)
     trb.add_argument("--seed", type=int, default=0)
     trb.set_defaults(func=_cmd_transfer_benchmark)
+    from .experiments.characters import add_characters_parser
     from .experiments.figures import add_figures_parser
     from .experiments.report_index import add_all_parser
     from .experiments.timing import add_timing_parser
     add_timing_parser(esub)
     add_figures_parser(esub)
+    add_characters_parser(esub)
     add_all_parser(esub)
     sol = esub.add_parser("solvers", help="factorisations, and L-BFGS against the direct solve, per size")
     sol.add_argument("--out", default="reports")

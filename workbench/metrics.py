@@ -6,7 +6,8 @@ import numpy as np
 
 from .errors import WorkbenchError
 
-__all__ = ["correspondence_errors", "cumulative_curve", "flipped_triangles", "left_right_swaps", "weight_errors"]
+__all__ = ["correspondence_errors", "cumulative_curve", "flipped_triangles", "left_right_swaps", "label_agreement",
+           "weight_errors"]
 
 
 def correspondence_errors(X: np.ndarray, truth: np.ndarray, height: float) -> dict:
@@ -67,6 +68,31 @@ def left_right_swaps(X: np.ndarray, truth: np.ndarray, lateral: np.ndarray) -> f
     d_true = np.linalg.norm(X - truth, axis=1)
     d_mirror = np.linalg.norm(X - mirrored, axis=1)
     return float(100.0 * np.mean(d_mirror[far] < d_true[far]))
+
+
+def label_agreement(labels: np.ndarray, labels_at_images: np.ndarray, weights: np.ndarray) -> float:
+    """% of the weight whose label is the same at its image (e.g. a body part under each vertex).
+
+    Parameters
+    ----------
+    labels, labels_at_images : (n,) int or str
+        A label per source vertex and the label of the target at that vertex's image.
+    weights : (n,) float
+        Non-negative, e.g. vertex areas; they need not sum to 1.
+
+    Examples
+    --------
+    >>> label_agreement(np.array([0, 0, 1]), np.array([0, 1, 1]), np.array([1.0, 1.0, 2.0]))
+    75.0
+    """
+    labels, at = np.asarray(labels), np.asarray(labels_at_images)
+    w = np.asarray(weights, dtype=np.float64)
+    if labels.shape != at.shape or labels.shape != w.shape or labels.ndim != 1:
+        raise WorkbenchError(f"label_agreement: labels {labels.shape}, labels_at_images {at.shape} and "
+                             f"weights {w.shape} must be the same (n,)")
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0) and w.sum() > 0):
+        raise WorkbenchError("label_agreement: weights must be finite, non-negative and not all 0")
+    return float(100.0 * w[labels == at].sum() / w.sum())
 
 
 def weight_errors(W, T) -> dict:

@@ -32,11 +32,12 @@ import numpy as np
 import pandas as pd
 
 from .._files import atomic_write
+from ..errors import WorkbenchError
 from ..metrics import correspondence_errors, cumulative_curve, flipped_triangles, left_right_swaps
 from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
 
-__all__ = ["truth_landmarks", "run_pair", "run_benchmark", "METHODS"]
+__all__ = ["truth_landmarks", "peer_correspondence", "run_pair", "run_benchmark", "METHODS"]
 
 METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
 THRESHOLDS = np.linspace(0.0, 5.0, 101)
@@ -73,19 +74,27 @@ def _split(lm: Landmarks, every: int) -> tuple[Landmarks, Landmarks]:
     return lm.take(keep), lm.take(held)
 
 
-def _peer(method: str, pair: CorrespondencePair, lm: Landmarks, aligned: Mesh) -> np.ndarray:
+def peer_correspondence(method: str, target: Mesh, height: float, lm: Landmarks, aligned: Mesh) -> np.ndarray:
+    """A peer's new source positions ``(n, 3)`` on `target`, started from the `aligned` source.
+
+    ``closest``: closest point; ``nricp_amberg`` / ``nricp_sumner``: trimesh's
+    non-rigid ICPs with the landmarks `lm`, run with the target scaled to 1.75
+    units tall (`height` is the target's), where their default thresholds make sense.
+    """
     from ..geometry.closest import ClosestPointQuery
     if method == "closest":
-        return ClosestPointQuery(pair.target.V, pair.target.F).query(aligned.V).points
+        return ClosestPointQuery(target.V, target.F).query(aligned.V).points
+    if method not in ("nricp_amberg", "nricp_sumner"):
+        raise WorkbenchError(f"peer_correspondence: unknown method {method!r}, expected one of {METHODS[1:]}")
     import trimesh
     from trimesh import registration
-    c = pair.target.V.mean(axis=0)
-    s = 1.75 / pair.height
+    c = target.V.mean(axis=0)
+    s = 1.75 / height
     src = trimesh.Trimesh((aligned.V - c) * s, aligned.F, process=False)
-    tgt = trimesh.Trimesh((pair.target.V - c) * s, pair.target.F, process=False)
+    tgt = trimesh.Trimesh((target.V - c) * s, target.F, process=False)
     faces = np.array([p.face for p in lm.source])
     bary = np.array([p.barycentric for p in lm.source])
-    rt = np.array([p.position(pair.target) for p in lm.target])
+    rt = np.array([p.position(target) for p in lm.target])
     fn = registration.nricp_amberg if method == "nricp_amberg" else registration.nricp_sumner
     out = fn(src, tgt, source_landmarks=(faces, bary), target_positions=(rt - c) * s)
     return np.asarray(out) / s + c
@@ -125,7 +134,7 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
             X = res.new_source.V
             per_stage = {f"s_{k.split(' ')[0]}": v for k, v in stage_seconds(res.timings).items()}
         else:
-            X = _peer(method, pair, lm, aligned)
+            X = peer_correspondence(method, pair.target, pair.height, lm, aligned)
         seconds = time.perf_counter() - t1
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()

@@ -6,7 +6,7 @@ listed as "not yet generated (command)", files in ``reports/`` that no entry
 names are listed at the end, and the machine's facts close the page.
 
 :func:`cmd_all` runs the experiments in order through their Python entry
-points -- correspondence, transfer, solvers, timing, figures -- and then
+points -- correspondence, transfer, solvers, timing, figures, characters -- and then
 writes the index; ``--quick`` runs each reduced (one shape, one remeshing,
 small sizes) into ``reports/quick/`` unless ``--out`` says otherwise, so it
 never overwrites the full reports.
@@ -43,6 +43,7 @@ _TRANSFER = "workbench experiments transfer"
 _SOLVERS = "workbench experiments solvers"
 _TIMING = "workbench experiments timing"
 _FIGURES = "workbench experiments figures"
+_CHARACTERS = "workbench experiments characters"
 _BATCH = 'python -c "from workbench.batch import measure_batch; measure_batch(8)"'
 _DEMO = "workbench demo"
 
@@ -92,6 +93,9 @@ ENTRIES = (
           "MakeHuman's own child rig", f"{_FIGURES} --only skeleton"),
     Entry("Figures", "figures/fig6_14_poses.png", "Fig. 6.14-6.19: the walk on the demo's three targets at the "
           "same frames", f"{_FIGURES} --only poses"),
+    Entry("Characters", "characters.md", "our correspondence and its peers onto a character made by another tool "
+          "(CesiumMan), judged by the body parts of its own rig, with automatic landmarks", _CHARACTERS),
+    Entry("Characters", "characters.csv", "the same, one row per character and method, with every part", _CHARACTERS),
     Entry("Demo", "demo/report.json", "the demo: MakeHuman's walk transferred onto three bodies, counts, quality "
           "and seconds per stage", _DEMO),
     Entry("Demo", "demo/source", "the source character (Collada, BVH, OBJ) and its PNG frames", _DEMO),
@@ -230,7 +234,18 @@ def experiment_steps(out, *, quick: bool = False) -> list:
     steps.append(("timing", _timing_step(out, quick)))
     steps.append(("figures", lambda: figures.run_figures(size="small" if quick else "full", out=out,
                                                          progress=False)))
+    steps.append(("characters", _characters_step(out, quick)))
     return steps
+
+
+def _characters_step(out: Path, quick: bool):
+    """The third-party characters' step, or None (skipped) when their files are not on this machine."""
+    from . import characters
+    folder = characters.default_testdata()
+    if not any((folder / c.file).exists() for c in characters.CHARACTERS):
+        return None
+    methods = ("workbench", "closest") if quick else characters.METHODS
+    return lambda: characters.run_characters(out=out, testdata=folder, methods=methods)
 
 
 def run_all(out=None, *, quick: bool = False, keep_going: bool = True) -> list:

@@ -73,7 +73,7 @@ SIZES = (1000, 2000, 4000, 8000, 13380, 27000, 53514)
 CORRESPONDENCE_STAGES = ("landmarks", "alignment", "fairing", "fitting", "final model")
 TRANSFER_STAGES = ("joints", "orientation", "motion", "skin", "assemble")
 STAGES = CORRESPONDENCE_STAGES + TRANSFER_STAGES
-#: the correspondence benchmark's peers (:func:`workbench.experiments.correspondence._peer`)
+#: the correspondence benchmark's peers (:func:`workbench.experiments.correspondence.peer_correspondence`)
 PEERS = ("closest", "nricp_sumner", "nricp_amberg")
 _TOTALS = ("correspondence", "skeleton and skin", "total")
 _BODY = 13380
@@ -592,14 +592,14 @@ def _run_peer(spec: tuple, peer: str) -> dict:
     """One peer on one case: seconds (the peer alone, after the shared alignment), error, peak memory."""
     from ..metrics import correspondence_errors
     from ..stages.alignment import Alignment
-    from .correspondence import _peer
+    from .correspondence import peer_correspondence
 
     case = _cached_case(*spec)
     pair = case.pair
     aligned = Alignment(cache=False).run(pair.source, pair.target, case.landmarks).aligned
     with _Peak() as peak:
         t0 = time.perf_counter()
-        X = _peer(peer, pair, case.landmarks, aligned)
+        X = peer_correspondence(peer, pair.target, pair.height, case.landmarks, aligned)
         seconds = time.perf_counter() - t0
     return {"size": spec[0], "source_vertices": case.source.mesh.n_vertices,
             "target_vertices": case.target.n_vertices, "method": peer, "status": "ran", "seconds": seconds,
