@@ -114,9 +114,10 @@ def test_transfer_command_from_the_makehuman_exporter(demo_out, tmp_path, capsys
     assert "fitting (refit)" in capsys.readouterr().out         # automatic landmarks are refined once
     assert main(["transfer", "--source", str(src / "character.dae"), "--motion", str(src / "character.bvh"),
                  "--target", str(demo_out / "child" / "character.obj"), "--auto-landmarks",
-                 "--refine-passes", "0", "--out", str(tmp_path / "t0")]) == 0
+                 "--refine-passes", "0", "--retarget", "pose", "--out", str(tmp_path / "t0")]) == 0
     printed = capsys.readouterr().out
     assert "fitting" in printed and "(refit)" not in printed
+    assert rep["retarget"] == "rest" and json.loads((tmp_path / "t0" / "report.json").read_text())["retarget"] == "pose"
 
 
 def test_demo_character_reads_back_in_pycollada_and_assimp(demo_out):

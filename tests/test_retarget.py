@@ -211,3 +211,66 @@ def test_docstring_examples():
     from workbench.stages import retarget
     result = doctest.testmod(retarget)
     assert result.attempted > 0 and result.failed == 0
+
+
+def _arm_rest_turned(skel, degrees):
+    """Corrections that turn each arm (upper arm and below) down by `degrees` about the forward axis,
+    and the transferred skeleton resting that way (a T-pose source onto an A-pose target)."""
+    P = joint_positions(skel)
+    C = np.tile(np.eye(3), (skel.n_joints, 1, 1))
+    for side, sign in (("L", -1.0), ("R", 1.0)):
+        D = Rotation.from_euler("z", sign * degrees, degrees=True).as_matrix()
+        top = skel.index(f"upperarm01.{side}")
+        chain = [top, skel.index(f"lowerarm01.{side}"), skel.index(f"wrist.{side}")]
+        for j in chain:
+            C[j] = D
+            P[j] = P[top] + D @ (P[j] - P[top])
+    return C, transferred_skeleton(skel, P, C)
+
+
+def _bone_directions(skel, motion):
+    X = joint_positions(skel, motion)
+    par = skel.parents
+    kids = np.flatnonzero(par >= 0)
+    v = X[:, kids] - X[:, par[kids]]
+    return v / np.linalg.norm(v, axis=-1, keepdims=True), kids
+
+
+def test_pose_mode_points_every_bone_where_the_source_does(humanoid):
+    skel, motion = humanoid
+    C, target = _arm_rest_turned(skel, 45.0)
+    H = Rotation.from_euler("y", 30, degrees=True).as_matrix()
+    C = H @ C                                               # the whole target also faces 30 degrees away
+    target = transferred_skeleton(skel, joint_positions(target) @ H.T, C)
+    src_dirs, kids = _bone_directions(skel, motion)
+    pose = retarget_motion(skel, motion, target, frame_rotation=H, scale=1.0, mode="pose", corrections=C)
+    got, _ = _bone_directions(target, pose)
+    np.testing.assert_allclose(got, src_dirs @ H.T, atol=1e-9)
+    # the thesis' mode keeps the target's own rest: the arms stay 45 degrees off the source's
+    rest = retarget_motion(skel, motion, target, frame_rotation=H, scale=1.0)
+    got_rest, _ = _bone_directions(target, rest)
+    wrist = list(kids).index(skel.index("wrist.L"))
+    angle = np.degrees(np.arccos(np.clip((got_rest[:, wrist] * (src_dirs[:, wrist] @ H.T)).sum(-1), -1, 1)))
+    assert np.all((angle > 40.0) & (angle < 46.0))
+    assert np.allclose(rest.rotations, motion.rotations)
+
+
+def test_pose_mode_equals_rest_mode_when_the_rests_agree(humanoid):
+    skel, motion = humanoid
+    H = Rotation.from_euler("y", -70, degrees=True).as_matrix()
+    C = np.tile(H, (skel.n_joints, 1, 1))
+    target = transferred_skeleton(skel, joint_positions(skel) @ H.T * 1.3, C)
+    a = retarget_motion(skel, motion, target, frame_rotation=H, mode="pose", corrections=C)
+    b = retarget_motion(skel, motion, target, frame_rotation=H)
+    np.testing.assert_allclose(a.rotations, b.rotations, atol=1e-12)
+    np.testing.assert_allclose(a.translations, b.translations)
+
+
+def test_pose_mode_needs_corrections(humanoid):
+    skel, motion = humanoid
+    with pytest.raises(WorkbenchError, match="needs the orientation corrections"):
+        retarget_motion(skel, motion, skel, mode="pose")
+    with pytest.raises(WorkbenchError, match="corrections of shape"):
+        retarget_motion(skel, motion, skel, mode="pose", corrections=np.eye(3))
+    with pytest.raises(WorkbenchError, match="'rest' or 'pose'"):
+        retarget_motion(skel, motion, skel, mode="world")

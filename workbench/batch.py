@@ -811,6 +811,9 @@ def add_batch_parser(subparsers):
     p.add_argument("--no-cache", action="store_true", help="recompute every stage")
     p.add_argument("--skin-method", default=None, choices=["thesis", "inpainting", "closest"])
     p.add_argument("--orientation", default=None, choices=["fit", "none"])
+    p.add_argument("--retarget", default=None, choices=["rest", "pose"],
+                   help="rest (default): limbs move from their own rest pose; pose: bones point where the "
+                        "source's do")
     p.add_argument("--max-influences", type=int, default=None)
     p.add_argument("--refine-passes", type=int, default=None,
                    help="refits with landmarks re-estimated from the last fit (default: 1 with "
@@ -852,7 +855,7 @@ def run_batch_args(args) -> tuple:
 
     out = Path(args.out)
     params = {k: v for k, v in (("method", args.skin_method), ("mode", args.orientation),
-                                ("max_influences", args.max_influences),
+                                ("retarget", args.retarget), ("max_influences", args.max_influences),
                                 ("refine_passes", args.refine_passes)) if v is not None}
     cache = not args.no_cache
     if args.makehuman_variants is not None:

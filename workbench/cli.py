@@ -164,7 +164,7 @@ def _cmd_transfer(args) -> int:
         target = dataclasses.replace(target, name=Path(args.target).stem)
     landmarks = "auto" if args.auto_landmarks else args.landmarks
     params = {"method": args.skin_method, "max_influences": args.max_influences, "mode": args.orientation,
-              "refine_passes": args.refine_passes}
+              "refine_passes": args.refine_passes, "retarget": args.retarget}
     t0 = time.perf_counter()
     r = transfer(source, target, landmarks=landmarks, cache=not args.no_cache, **params)
     paths = r.save(args.out, overwrite=args.overwrite, inputs=inputs)
@@ -258,6 +258,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--overwrite", action="store_true", help="replace an existing non-empty output folder")
     tr.add_argument("--skin-method", default="thesis", choices=["thesis", "inpainting", "closest"])
     tr.add_argument("--orientation", default="fit", choices=["fit", "none"])
+    tr.add_argument("--retarget", default="rest", choices=["rest", "pose"],
+                    help="rest (default, the thesis): each limb moves as the source's does from its own rest "
+                         "pose; pose: every bone points where the source's does (for rest poses that differ, "
+                         "e.g. a T-pose source onto an A-pose body)")
     tr.add_argument("--max-influences", type=int, default=4)
     tr.add_argument("--refine-passes", type=int, default=None,
                     help="refits with landmarks re-estimated from the last fit (default: 1 with "

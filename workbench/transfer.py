@@ -60,6 +60,8 @@ class TransferResult:
         The translation scale of the motion (leg-length ratio).
     root_turn : (3, 3) float64 or None
         The rotation applied to the motion's root translation.
+    retarget : {"rest", "pose"}
+        How the motion's rotations were carried over (``OrientationParams.retarget``).
     timings : pandas.DataFrame
         One row per stage: ``seconds`` (this call), ``cached``, ``computed_seconds`` (what
         computing the stage took, also when it came from the cache), vertex counts.
@@ -78,6 +80,7 @@ class TransferResult:
     root_scale: float
     root_turn: np.ndarray | None
     timings: pd.DataFrame = field(repr=False)
+    retarget: str = "rest"
 
     def report(self) -> dict:
         """Counts, seconds per stage and quality figures, as plain JSON-ready values."""
@@ -93,6 +96,7 @@ class TransferResult:
             "max_influences": int(c.skin.max_influences),
             "mean_influences": float(c.skin.influences().mean()),
             "root_scale": float(self.root_scale),
+            "retarget": self.retarget,
             "quality": {
                 "correspondence_residual_mean": float(residual.mean()),
                 "correspondence_residual_max": float(residual.max()),
@@ -197,7 +201,8 @@ class TransferPipeline:
                 else np.asarray(frame_rotation, dtype=np.float64)
             turn = self.orientation.params.root_turn
             Q = heading_of(Q) if turn == "heading" else np.eye(3) if turn == "none" else Q
-            moved = retarget_motion(source.skeleton, source.motion, skeleton, frame_rotation=Q, scale=scale)
+            moved = retarget_motion(source.skeleton, source.motion, skeleton, frame_rotation=Q, scale=scale,
+                                    mode=self.orientation.params.retarget, corrections=orr.corrections)
         else:
             Q = None
         rows.append({"stage": "motion", "seconds": time.perf_counter() - t0, "cached": False})
@@ -208,7 +213,8 @@ class TransferPipeline:
                               name=f"{source.name or 'source'}->{target.name or 'target'}")
         rows.append({"stage": "assemble", "seconds": time.perf_counter() - t0, "cached": False})
         return {"skeleton": skeleton, "skin": skin, "motion": moved, "character": character, "joints": jr,
-                "orientation": orr, "skin_transfer": sr, "root_scale": scale, "root_turn": Q, "rows": rows}
+                "orientation": orr, "skin_transfer": sr, "root_scale": scale, "root_turn": Q,
+                "retarget": self.orientation.params.retarget, "rows": rows}
 
 
 def transfer(source: Character, target: Mesh, landmarks="auto", *, motion: Motion | None = None,

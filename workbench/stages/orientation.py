@@ -55,11 +55,20 @@ class OrientationParams:
         (bodies of other builds in the same pose tilt the alignment by a
         fraction of a degree, which sends a long walk centimetres off course);
         ``full``, the whole rotation (targets lying or leaning); ``none``, not turned.
+    retarget : {"rest", "pose"}
+        How the motion's rotations carry over (:func:`workbench.stages.retarget.retarget_motion`):
+        ``rest`` (the thesis), unchanged, so each target limb moves as the source's
+        does *from its own rest pose* (a target resting in an A-pose plays a
+        T-pose source's arms 45 degrees lower); ``pose``, so that every bone points
+        where the source's does, frame by frame (the target first turned into the
+        source's rest pose by the inverse corrections): for sources and targets
+        whose rest poses differ (CesiumMan's T-pose onto MakeHuman's A-pose).
     """
 
     mode: str = "fit"
     min_weight: float = 0.0
     root_turn: str = "heading"
+    retarget: str = "rest"
 
     def __post_init__(self):
         if self.mode not in ("fit", "none"):
@@ -67,6 +76,8 @@ class OrientationParams:
         if self.root_turn not in ("heading", "full", "none"):
             raise WorkbenchError(f"OrientationParams.root_turn: expected 'heading', 'full' or 'none', "
                                  f"got {self.root_turn!r}")
+        if self.retarget not in ("rest", "pose"):
+            raise WorkbenchError(f"OrientationParams.retarget: expected 'rest' or 'pose', got {self.retarget!r}")
         if not 0 <= self.min_weight < 1:
             raise WorkbenchError(f"OrientationParams.min_weight: expected a value in [0, 1), got {self.min_weight!r}")
 

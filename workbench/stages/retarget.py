@@ -11,6 +11,15 @@ turned by the source-to-target rotation (by default only its turn about the
 vertical, :func:`heading_of`), so a target facing another way walks along its
 own forward axis.
 
+With ``mode="pose"`` the rotations are changed instead so that every bone
+points where the source's does: with ``Rw_j`` the source's rest world
+rotations and ``C_j`` the corrections, joint ``j`` (parent ``p``) plays
+``Rw_j^T C_j^T C_p Rw_j R_j(t)`` and a root ``(C_r Rw_r)^T H Rw_r R_r(t)`` (``H`` the
+frame rotation), which makes the target's world rotations ``H G_j(t)``, the
+source's turned by ``H``: the target limbs leave their own rest pose for the
+source's (an A-pose target of a T-pose motion lifts its arms). Where source
+and target rest alike (``C_p^T C_j = I``) both modes agree.
+
 The scale ``s`` is the ratio of leg lengths (hip -> knee -> ankle, the mean
 of both sides) of the target and source skeletons when the joints can be
 recognised (:func:`workbench.assets.motions.find_roles`), else the ratio of
@@ -117,7 +126,7 @@ def root_scale(source: Skeleton, target: Skeleton) -> float:
 
 
 def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame_rotation=None,
-                    scale: float | None = None) -> Motion:
+                    scale: float | None = None, mode: str = "rest", corrections=None) -> Motion:
     """Express a source motion on the transferred skeleton.
 
     Parameters
@@ -133,11 +142,17 @@ def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame
         :func:`heading_rotation` of the two skeletons' rest joints.
     scale : float, keyword-only, optional
         Translation scale; :func:`root_scale` by default.
+    mode : {"rest", "pose"}, keyword-only
+        ``rest``: rotations unchanged (the thesis); ``pose``: turned so that every
+        bone points where the source's does (see the module docstring).
+    corrections : (J, 3, 3) float64, keyword-only
+        The orientation stage's ``C_j`` (needed by ``mode="pose"``).
 
     Returns
     -------
     Motion
-        Same frames, frame time and rotations; translations rescaled.
+        Same frames and frame time; translations rescaled; rotations unchanged
+        (``rest``) or turned (``pose``).
 
     Examples
     --------
@@ -165,4 +180,20 @@ def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame
     T = target.offsets[None] + s * d
     if not np.all(np.isfinite(T)):
         raise WorkbenchError("retarget: non-finite translations")
-    return dataclasses.replace(motion, translations=T, name=motion.name)
+    if mode == "rest":
+        return dataclasses.replace(motion, translations=T, name=motion.name)
+    if mode != "pose":
+        raise WorkbenchError(f"retarget: mode must be 'rest' or 'pose', got {mode!r}")
+    if corrections is None:
+        raise WorkbenchError("retarget: mode 'pose' needs the orientation corrections")
+    C = np.asarray(corrections, dtype=np.float64)
+    if C.shape != (source.n_joints, 3, 3) or not np.all(np.isfinite(C)):
+        raise WorkbenchError(f"retarget: expected corrections of shape ({source.n_joints}, 3, 3), got {C.shape}")
+    from ..skinning import rest_world_transforms
+    Rw = rest_world_transforms(source)[:, :3, :3]
+    K = np.empty_like(C)
+    for j, par in enumerate(source.parents):
+        left = Q if par < 0 else C[par]                 # the root's frame is the world's
+        K[j] = Rw[j].T @ C[j].T @ left @ Rw[j]
+    R = np.einsum("jab,fjbc->fjac", K, motion.rotations)
+    return dataclasses.replace(motion, rotations=R, translations=T, name=motion.name)
