@@ -79,9 +79,10 @@ def test_cesium_correspondence_keeps_parts_and_sides(tmp_path):
     df = characters.run_characters(out=tmp_path, methods=("workbench", "closest"))
     assert {"characters.csv", "characters.md"} <= {p.name for p in tmp_path.iterdir()}
     back = pd.read_csv(tmp_path / "characters.csv")
-    assert list(back["method"]) == ["workbench", "workbench (first fit)", "closest"]
-    ours = df.set_index("method").loc["workbench"]
-    closest = df.set_index("method").loc["closest"]
+    assert list(back["method"]) == ["workbench", "workbench (first fit)", "closest"] * 2
+    assert list(back["direction"].unique()) == ["MakeHuman -> CesiumMan", "CesiumMan -> MakeHuman"]
+    fwd = df[df.direction == "MakeHuman -> CesiumMan"].set_index("method")
+    ours, closest = fwd.loc["workbench"], fwd.loc["closest"]
     # measured 2026-12-14: ours 88.5 % / 91.6 % coarse, closest point 79.1 % / 85.7 %; no swaps
     assert ours["swapped_%"] < 0.1
     assert ours["coarse_%"] > 88.0 and ours["parts_%"] > 85.0
@@ -89,6 +90,8 @@ def test_cesium_correspondence_keeps_parts_and_sides(tmp_path):
     for p in ("head", "L hand", "R hand", "L foot", "R foot", "L upper arm", "R upper arm"):
         assert ours[f"{p} %"] > 93.0, p
     assert ours["residual_%"] < 0.1                    # the new source lies on CesiumMan's surface
+    back_ours = df[df.direction == "CesiumMan -> MakeHuman"].set_index("method").loc["workbench"]
+    assert back_ours["swapped_%"] < 0.1 and back_ours["coarse_%"] > 85.0
     text = (tmp_path / "characters.md").read_text()
     assert "CesiumMan" in text and "CC-BY 4.0" in text and "| workbench |" in text
 

@@ -7,8 +7,10 @@ The benchmark of :mod:`workbench.experiments.correspondence` knows every true
 position, but all its targets are MakeHuman bodies. A character from another
 tool has no true positions, but it has a rig made by its artist: each vertex
 belongs to the body part of the bone that moves it most. So the source's body
-parts (MakeHuman's ``cmu_mb`` rig) should land on the same parts of the
-target's rig. For every method, with the same automatic landmarks:
+parts should land on the same parts of the target's rig, both ways: MakeHuman's
+default body (its ``cmu_mb`` rig) onto the character, and the character onto
+that body (whose animation then plays on MakeHuman). For every method, with the
+same automatic landmarks:
 
 - ``parts_%``: the share of the source's surface (vertex areas) whose image on
   the target lies on the same one of 14 parts (head, trunk, and per side upper
@@ -211,8 +213,9 @@ def _measure(X, source, target, src_parts, tgt_w, area, query) -> dict:
 
 
 def run_character(character: Character, thirdparty: ThirdParty, source: Character, methods=METHODS, *,
-                  n_landmarks: int = 60, seed: int = 0, cache: bool = False) -> list:
-    """Every method from `source` onto one third-party `character`; one table row per method."""
+                  reverse: bool = False, n_landmarks: int = 60, seed: int = 0, cache: bool = False) -> list:
+    """Every method from MakeHuman's `source` onto one third-party `character` (or, with
+    `reverse`, from the character onto MakeHuman's body); one table row per method."""
     from ..geometry.closest import ClosestPointQuery
     from ..geometry.operators import vertex_areas
     from ..pipeline import AUTO_LANDMARK_MU3, correspond
@@ -220,35 +223,37 @@ def run_character(character: Character, thirdparty: ThirdParty, source: Characte
     from ..stages.landmarks import auto_landmarks
     from .correspondence import peer_correspondence
 
-    target = character.mesh
-    src_parts = part_weights(source, RIG_PARTS["makehuman_cmu_mb"]).argmax(axis=1)
-    tgt_w = part_weights(character, RIG_PARTS[thirdparty.rig])
-    area = vertex_areas(source.mesh.V, source.mesh.F)
+    (src, src_rig), (tgt, tgt_rig) = (source, "makehuman_cmu_mb"), (character, thirdparty.rig)
+    if reverse:
+        (src, src_rig), (tgt, tgt_rig) = (tgt, tgt_rig), (src, src_rig)
+    target = tgt.mesh
+    src_parts = part_weights(src, RIG_PARTS[src_rig]).argmax(axis=1)
+    tgt_w = part_weights(tgt, RIG_PARTS[tgt_rig])
+    area = vertex_areas(src.mesh.V, src.mesh.F)
     query = ClosestPointQuery(target.V, target.F)
-    base = {"character": thirdparty.name, "source_vertices": source.mesh.n_vertices,
+    base = {"character": thirdparty.name, "direction": f"{thirdparty.name} -> MakeHuman" if reverse
+            else f"MakeHuman -> {thirdparty.name}", "source_vertices": src.mesh.n_vertices,
             "target_vertices": target.n_vertices, "landmarks": "auto"}
     t0 = time.perf_counter()
-    lm = auto_landmarks(source.mesh, target, n=n_landmarks, seed=seed)
+    lm = auto_landmarks(src.mesh, target, n=n_landmarks, seed=seed)
     # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs
-    res = correspond(source.mesh, target, lm, cache=cache, mu3=AUTO_LANDMARK_MU3, refine_passes=1)
+    res = correspond(src.mesh, target, lm, cache=cache, mu3=AUTO_LANDMARK_MU3, refine_passes=1)
     seconds = time.perf_counter() - t0
-    aligned = Alignment(cache=False).run(source.mesh, target, lm).aligned   # the peers' start, raw landmarks
+    aligned = Alignment(cache=False).run(src.mesh, target, lm).aligned       # the peers' start, raw landmarks
+
+    def row(method, X, secs):
+        return {**base, "method": method, "n_landmarks": len(lm), "seconds": secs,
+                **_measure(X, src.mesh, target, src_parts, tgt_w, area, query)}
     rows = []
     if "workbench" in methods:
-        rows.append({**base, "method": "workbench", "n_landmarks": len(lm), "seconds": seconds,
-                     **_measure(res.new_source.V, source.mesh, target, src_parts, tgt_w, area, query)})
+        rows.append(row("workbench", res.new_source.V, seconds))
         if res.first_fit is not None:
-            rows.append({**base, "method": "workbench (first fit)", "n_landmarks": len(lm),
-                         "seconds": float("nan"),
-                         **_measure(res.first_fit.V, source.mesh, target, src_parts, tgt_w, area, query)})
+            rows.append(row("workbench (first fit)", res.first_fit.V, float("nan")))
     for method in methods:
-        if method == "workbench":
-            continue
-        t1 = time.perf_counter()
-        X = peer_correspondence(method, target, _height(target), lm, aligned)
-        rows.append({**base, "method": method, "n_landmarks": len(lm),
-                     "seconds": time.perf_counter() - t1,
-                     **_measure(X, source.mesh, target, src_parts, tgt_w, area, query)})
+        if method != "workbench":
+            t1 = time.perf_counter()
+            X = peer_correspondence(method, target, _height(target), lm, aligned)
+            rows.append(row(method, X, time.perf_counter() - t1))
     return rows
 
 
@@ -276,7 +281,10 @@ def run_characters(*, out="reports", testdata=None, methods=METHODS, n_landmarks
         if not path.exists():
             skipped.append(f"{tp.name}: {path} not found")
             continue
-        rows += run_character(read_collada(path), tp, source, methods, n_landmarks=n_landmarks, seed=seed)
+        character = read_collada(path)
+        for reverse in (False, True):
+            rows += run_character(character, tp, source, methods, reverse=reverse, n_landmarks=n_landmarks,
+                                  seed=seed)
     if not rows:
         raise WorkbenchError(f"characters: no third-party character found in {folder} ({'; '.join(skipped)}); "
                              "set WORKBENCH_TESTDATA or pass --testdata")
@@ -285,11 +293,11 @@ def run_characters(*, out="reports", testdata=None, methods=METHODS, n_landmarks
     out.mkdir(parents=True, exist_ok=True)
     with atomic_write(out / "characters.csv") as fh:
         df.to_csv(fh, index=False)
-    main = ["character", "method", "target_vertices", "n_landmarks", "seconds", "parts_%", "coarse_%",
+    main = ["direction", "method", "source_vertices", "target_vertices", "n_landmarks", "seconds", "parts_%", "coarse_%",
             "swapped_%", "residual_%", "flipped", "flipped_area_%"]
     lines = ["# Correspondence onto characters from other tools", "",
              "MakeHuman's default body (13380 vertices, the `cmu_mb` rig's skin) onto characters made by other "
-             "tools, with automatic landmarks (the same points for every method; the peers start from our "
+             "tools, and each character onto that body, with automatic landmarks (the same points for every method; the peers start from our "
              "alignment). There are no true positions, so the target's own rig judges: the share of the "
              "source's surface whose image lies on the same body part of the target's rig (14 parts: head, "
              "trunk, and per side upper arm, forearm, hand, thigh, shin, foot; 6 coarse ones: head, trunk, arms, "
@@ -302,7 +310,7 @@ def run_characters(*, out="reports", testdata=None, methods=METHODS, n_landmarks
     lines += [f"- skipped: {s}" for s in skipped]
     lines += ["", "## Every method", "", markdown_table(df, main).rstrip(), "",
               "## Per body part (% of the part's surface that landed on the same part)", "",
-              markdown_table(df, ["character", "method"] + [f"{p} %" for p in PARTS]).rstrip(), ""]
+              markdown_table(df, ["direction", "method"] + [f"{p} %" for p in PARTS]).rstrip(), ""]
     with atomic_write(out / "characters.md") as fh:
         fh.write("\n".join(lines))
     return df
@@ -325,7 +333,7 @@ def add_characters_parser(subparsers) -> argparse.ArgumentParser:
 def cmd_characters(args) -> int:
     df = run_characters(out=args.out, testdata=args.testdata, methods=tuple(args.methods),
                         n_landmarks=args.n_landmarks, seed=args.seed)
-    cols = ["character", "method", "seconds", "parts_%", "coarse_%", "swapped_%", "residual_%", "flipped_area_%"]
+    cols = ["direction", "method", "seconds", "parts_%", "coarse_%", "swapped_%", "residual_%", "flipped_area_%"]
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"wrote {args.out}/characters.csv and {args.out}/characters.md")
     return 0
