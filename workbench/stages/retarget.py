@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
-from ..skinning import joint_positions
+from ..skinning import joint_positions, rest_world_transforms
 
 __all__ = ["leg_length", "root_scale", "heading_of", "heading_rotation", "retarget_motion"]
 
@@ -189,7 +189,6 @@ def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame
     C = np.asarray(corrections, dtype=np.float64)
     if C.shape != (source.n_joints, 3, 3) or not np.all(np.isfinite(C)):
         raise WorkbenchError(f"retarget: expected corrections of shape ({source.n_joints}, 3, 3), got {C.shape}")
-    from ..skinning import rest_world_transforms
     Rw = rest_world_transforms(source)[:, :3, :3]
     K = np.empty_like(C)
     for j, par in enumerate(source.parents):
