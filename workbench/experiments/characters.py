@@ -184,7 +184,9 @@ def _face_normals(V, F):
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
-def _measure(X, source, target, src_parts, tgt_w, area, query) -> dict:
+def _measure(X, source, target, src_parts, tgt_w, area, face_area, t_normals, query) -> dict:
+    """One method's row; `area` ``(n,)`` and `face_area` ``(m,)`` are the source's vertex and face
+    areas, `t_normals` ``(m_t, 3)`` the target's unit face normals."""
     h = _height(target)
     near = query.query(X)
     at = parts_at(tgt_w, target.F, near.faces, near.barycentric)
@@ -196,10 +198,7 @@ def _measure(X, source, target, src_parts, tgt_w, area, query) -> dict:
     swapped = lateral & (side_t != "") & (side_t != side_s)
     centroids = X[source.F].mean(axis=1)
     cq = query.query(centroids)
-    t_normals = _face_normals(target.V, target.F)[cq.faces]
-    flipped = np.einsum("ij,ij->i", _face_normals(X, source.F), t_normals) < 0
-    face_area = np.linalg.norm(np.cross(source.V[source.F[:, 1]] - source.V[source.F[:, 0]],
-                                        source.V[source.F[:, 2]] - source.V[source.F[:, 0]]), axis=1)
+    flipped = np.einsum("ij,ij->i", _face_normals(X, source.F), t_normals[cq.faces]) < 0
     row = {"parts_%": label_agreement(s_lab, t_lab, area),
            "coarse_%": label_agreement(coarse(s_lab), coarse(t_lab), area),
            "swapped_%": float(100.0 * area[swapped].sum() / area[lateral].sum()),
@@ -217,7 +216,7 @@ def run_character(character: Character, thirdparty: ThirdParty, source: Characte
     """Every method from MakeHuman's `source` onto one third-party `character` (or, with
     `reverse`, from the character onto MakeHuman's body); one table row per method."""
     from ..geometry.closest import ClosestPointQuery
-    from ..geometry.operators import vertex_areas
+    from ..geometry.operators import face_areas, vertex_areas
     from ..pipeline import AUTO_LANDMARK_MU3, correspond
     from ..stages.alignment import Alignment
     from ..stages.landmarks import auto_landmarks
@@ -229,7 +228,8 @@ def run_character(character: Character, thirdparty: ThirdParty, source: Characte
     target = tgt.mesh
     src_parts = part_weights(src, RIG_PARTS[src_rig]).argmax(axis=1)
     tgt_w = part_weights(tgt, RIG_PARTS[tgt_rig])
-    area = vertex_areas(src.mesh.V, src.mesh.F)
+    area, face_area = vertex_areas(src.mesh.V, src.mesh.F), face_areas(src.mesh.V, src.mesh.F)
+    t_normals = _face_normals(target.V, target.F)
     query = ClosestPointQuery(target.V, target.F)
     base = {"character": thirdparty.name, "direction": f"{thirdparty.name} -> MakeHuman" if reverse
             else f"MakeHuman -> {thirdparty.name}", "source_vertices": src.mesh.n_vertices,
@@ -243,7 +243,7 @@ def run_character(character: Character, thirdparty: ThirdParty, source: Characte
 
     def row(method, X, secs):
         return {**base, "method": method, "n_landmarks": len(lm), "seconds": secs,
-                **_measure(X, src.mesh, target, src_parts, tgt_w, area, query)}
+                **_measure(X, src.mesh, target, src_parts, tgt_w, area, face_area, t_normals, query)}
     rows = []
     if "workbench" in methods:
         rows.append(row("workbench", res.new_source.V, seconds))
