@@ -274,3 +274,140 @@ def test_pose_mode_needs_corrections(humanoid):
         retarget_motion(skel, motion, skel, mode="pose", corrections=np.eye(3))
     with pytest.raises(WorkbenchError, match="'rest' or 'pose'"):
         retarget_motion(skel, motion, skel, mode="world")
+
+
+# ------------------------------------------------------------ a motion of another skeleton (adapt_motion)
+def _clip_skeleton(skel, *, arm_up=45.0, legs=1.2, units=2.54, heading=90.0, prefix="mixamorig:"):
+    """The humanoid as a mocap performer's: arms raised by `arm_up` (a T-pose where the source rests in an
+    A-pose), longer legs, other units, facing another way, names with a prefix."""
+    P = joint_positions(skel)
+    for side, sign in (("L", 1.0), ("R", -1.0)):
+        D = Rotation.from_euler("z", sign * arm_up, degrees=True).as_matrix()
+        top = skel.index(f"upperarm01.{side}")
+        for name in (f"lowerarm01.{side}", f"wrist.{side}"):
+            j = skel.index(name)
+            P[j] = P[top] + D @ (P[j] - P[top])
+    off = np.array([P[j] - P[p] if p >= 0 else P[j] for j, p in enumerate(skel.parents)])
+    for name in ("lowerleg01.L", "lowerleg01.R", "foot.L", "foot.R"):
+        off[skel.index(name)] *= legs
+    turn = Rotation.from_euler("y", heading, degrees=True).as_matrix()
+    off = off @ turn.T * units
+    return Skeleton([prefix + n for n in skel.names], skel.parents, off, end_sites=skel.end_sites), turn
+
+
+@pytest.fixture(scope="module")
+def clip(humanoid):
+    from workbench.stages.retarget import adapt_motion
+    skel, _ = humanoid
+    clip_skel, turn = _clip_skeleton(skel)
+    clip_motion = generate_motion(clip_skel, "walk", n_frames=24)
+    return skel, clip_skel, clip_motion, turn, adapt_motion(skel, clip_skel, clip_motion)
+
+
+def _single_child_bones(skel):
+    """(parent, child) pairs whose parent is not a root and has this one child."""
+    par = skel.parents
+    return [(int(par[j]), j) for j in range(skel.n_joints)
+            if par[j] >= 0 and par[par[j]] >= 0 and len(skel.children(par[j])) == 1]
+
+
+def test_adapted_motion_points_every_bone_where_the_clips_does(clip):
+    skel, clip_skel, clip_motion, turn, adapted = clip
+    X, Xc = joint_positions(skel, adapted), joint_positions(clip_skel, clip_motion)
+    bones = _single_child_bones(skel)
+    assert len(bones) >= 8
+    for p, j in bones:
+        u = X[:, j] - X[:, p]
+        v = (Xc[:, j] - Xc[:, p]) @ turn                 # the clip's bone, turned back to the source's heading
+        cos = (u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
+        np.testing.assert_allclose(cos, 1.0, atol=1e-10, err_msg=skel.names[j])
+    # the clip standing at its rest (a T-pose) lifts the source's arms out of its A-pose by the 45 degrees
+    from workbench.stages.retarget import adapt_motion
+    rest = joint_positions(skel, adapt_motion(skel, clip_skel, Motion.rest(clip_skel)))[0]
+    own = joint_positions(skel)
+    top, elbow = skel.index("upperarm01.L"), skel.index("lowerarm01.L")
+    u, v = rest[elbow] - rest[top], own[elbow] - own[top]
+    angle = np.degrees(np.arccos(u @ v / np.linalg.norm(u) / np.linalg.norm(v)))
+    assert angle == pytest.approx(45.0, abs=1e-6)
+
+
+def test_adapted_root_path_is_scaled_by_the_legs_and_turned(clip):
+    skel, clip_skel, clip_motion, turn, adapted = clip
+    s = root_scale(clip_skel, skel)
+    assert s == pytest.approx(leg_length(skel) / leg_length(clip_skel))
+    root = skel.index("root")
+    d = (joint_positions(clip_skel, clip_motion)[:, root] - joint_positions(clip_skel)[root]) @ turn
+    got = joint_positions(skel, adapted)[:, root] - joint_positions(skel)[root]
+    np.testing.assert_allclose(got[:, [0, 2]], s * d[:, [0, 2]], atol=1e-9)
+    assert np.ptp(got[:, 2]) > 0.5                        # it walks forward (+z, the source's front)
+
+
+def test_adapted_lowest_joint_keeps_its_height_above_the_floor(clip):
+    skel, clip_skel, clip_motion, turn, adapted = clip
+    s = root_scale(clip_skel, skel)
+    low = joint_positions(skel, adapted)[..., 1].min(axis=1)
+    low_clip = joint_positions(clip_skel, clip_motion)[..., 1].min(axis=1)
+    floor = joint_positions(skel)[:, 1].min()
+    np.testing.assert_allclose(low - floor, s * (low_clip - np.percentile(low_clip, 5)), atol=1e-9)
+
+
+def test_adapting_a_motion_to_its_own_skeleton_keeps_it(humanoid):
+    from workbench.stages.retarget import adapt_motion
+    skel, motion = humanoid
+    a = adapt_motion(skel, skel, motion)
+    np.testing.assert_allclose(a.rotations, motion.rotations, atol=1e-12)
+    shift = joint_positions(skel, a) - joint_positions(skel, motion)
+    np.testing.assert_allclose(shift[..., [0, 2]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(shift[..., 1], shift[0, 0, 1], atol=1e-12)   # one vertical shift for all
+    assert a.frame_time == motion.frame_time and a.name == motion.name
+
+
+def test_unmatched_joints_keep_their_rest_pose_and_names_map_matches_them(humanoid):
+    from workbench.stages.retarget import adapt_motion
+    skel, _ = humanoid
+    clip_skel, _ = _clip_skeleton(skel, prefix="")
+    names = list(clip_skel.names)
+    names[skel.index("lowerarm01.L")] = "LeftForeArm"
+    renamed = dataclasses.replace(clip_skel, names=names)
+    motion = generate_motion(clip_skel, "walk", n_frames=6)
+    a = adapt_motion(skel, renamed, motion)
+    j = skel.index("lowerarm01.L")
+    np.testing.assert_allclose(a.rotations[:, j], np.broadcast_to(np.eye(3), (6, 3, 3)))
+    b = adapt_motion(skel, renamed, motion, names_map={"lowerarm01.L": "LeftForeArm"})
+    c = adapt_motion(skel, clip_skel, motion)
+    np.testing.assert_allclose(b.rotations, c.rotations, atol=1e-12)
+    assert not np.allclose(a.rotations[:, j], c.rotations[:, j])
+
+
+def test_match_joints_strips_prefixes_and_folds_case_when_unambiguous():
+    from workbench.stages.retarget import match_joints
+    got = match_joints(["Hips", "Head_end", "a:b", "Spine"], ["mixamorig:Hips", "Head_End", "a_b", "spine", "SPINE"])
+    assert got.tolist() == [0, 1, 2, -1]                  # "Spine" is both "spine" and "SPINE": unmatched
+    with pytest.raises(WorkbenchError, match="'Neck' is not a joint"):
+        match_joints(["Hips"], ["Hips"], names_map={"Neck": "Hips"})
+    with pytest.raises(WorkbenchError, match="no joint 'Chest'"):
+        match_joints(["Hips"], ["Hips"], names_map={"Hips": "Chest"})
+    with pytest.raises(WorkbenchError, match="would play several"):
+        match_joints(["Hips", "Pelvis"], ["Hips"], names_map={"Pelvis": "Hips"})
+
+
+def test_adapt_motion_refuses_what_it_cannot_match(humanoid):
+    from workbench.stages.retarget import adapt_motion
+    skel, _ = humanoid
+    clip_skel, _ = _clip_skeleton(skel, prefix="")
+    motion = generate_motion(clip_skel, "walk", n_frames=3)
+    names = list(clip_skel.names)
+    names[0] = "pelvis_of_another"
+    with pytest.raises(WorkbenchError, match="no joint named 'root' \\(the root\\)"):
+        adapt_motion(skel, dataclasses.replace(clip_skel, names=names), motion)
+    few = [n if k in (0, 1) else f"other{k}" for k, n in enumerate(clip_skel.names)]
+    with pytest.raises(WorkbenchError, match="joints with children have a joint in the motion"):
+        adapt_motion(skel, dataclasses.replace(clip_skel, names=few), motion)
+    swapped = list(clip_skel.names)              # the left knee's name on the right knee and back
+    a, b = skel.index("lowerleg01.L"), skel.index("lowerleg01.R")
+    swapped[a], swapped[b] = swapped[b], swapped[a]
+    with pytest.raises(WorkbenchError, match="hangs below"):
+        adapt_motion(skel, dataclasses.replace(clip_skel, names=swapped), motion)
+    two = Skeleton(["a", "b"], [-1, 0], [[0, 0, 0], [0, 1.0, 0]])
+    with pytest.raises(WorkbenchError):
+        adapt_motion(skel, clip_skel, Motion.rest(two))      # a motion that is not of its skeleton

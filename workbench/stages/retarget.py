@@ -29,6 +29,7 @@ the skeletons' total bone lengths.
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 
@@ -36,7 +37,10 @@ from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
 from ..skinning import joint_positions, rest_world_transforms
 
-__all__ = ["leg_length", "root_scale", "heading_of", "heading_rotation", "retarget_motion"]
+logger = logging.getLogger(__name__)
+
+__all__ = ["leg_length", "root_scale", "heading_of", "heading_rotation", "retarget_motion", "match_joints",
+           "adapt_motion"]
 
 
 def leg_length(skeleton: Skeleton) -> float:
@@ -196,3 +200,234 @@ def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame
         K[j] = Rw[j].T @ C[j].T @ left @ Rw[j]
     R = np.einsum("jab,fjbc->fjac", K, motion.rotations)
     return dataclasses.replace(motion, rotations=R, translations=T, name=motion.name)
+
+
+# ------------------------------------------------------------------ a motion of another skeleton
+def _name_keys(name: str) -> tuple[str, str, str]:
+    """Looser and looser keys of a joint name: Collada's sanitising (every character other than letters,
+    digits, ``.`` and ``-`` as ``_``); that without a ``prefix:`` (Mixamo's ``mixamorig:``); that in lower case."""
+    import re
+
+    def clean(n):
+        return re.sub(r"[^0-9A-Za-z.\-]", "_", n)
+
+    bare = clean(name.split(":", 1)[-1])
+    return clean(name), bare, bare.lower()
+
+
+def match_joints(names, motion_names, *, names_map: dict | None = None) -> np.ndarray:
+    """``(J,) int64``: the motion joint playing each joint of `names`, ``-1`` where none does.
+
+    A name matches exactly; else by the first of the looser keys of :func:`_name_keys`
+    (sanitised, without a ``prefix:``, ignoring case) that one motion joint alone has.
+    `names_map` (``{joint name: motion joint name}``) is looked up first and must
+    name joints that exist.
+
+    Examples
+    --------
+    >>> match_joints(["Hips", "Head_end", "LeftHandFinger1"], ["mixamorig:Hips", "Head_End", "LFingers"],
+    ...              names_map={"LeftHandFinger1": "LFingers"}).tolist()
+    [0, 1, 2]
+    """
+    names, motion_names = list(names), list(motion_names)
+    exact = {n: i for i, n in enumerate(motion_names)}
+    levels: list = [{}, {}, {}]
+    for i, n in enumerate(motion_names):
+        for level, key in zip(levels, _name_keys(n)):
+            level.setdefault(key, []).append(i)
+    names_map = dict(names_map or {})
+    unknown = sorted(set(names_map) - set(names))
+    if unknown:
+        raise WorkbenchError(f"motion joint names: {unknown[0]!r} is not a joint of the skeleton")
+    out = np.full(len(names), -1, dtype=np.int64)
+    for j, n in enumerate(names):
+        if n in names_map:
+            if names_map[n] not in exact:
+                raise WorkbenchError(f"motion joint names: the motion has no joint {names_map[n]!r} (for {n!r})")
+            out[j] = exact[names_map[n]]
+        elif n in exact:
+            out[j] = exact[n]
+        else:
+            for level, key in zip(levels, _name_keys(n)):
+                hit = level.get(key, ())
+                if len(hit) == 1:
+                    out[j] = hit[0]
+                    break
+                if len(hit) > 1:
+                    break                                # ambiguous: looser keys would not be surer
+    taken = out[out >= 0]
+    if len(np.unique(taken)) != len(taken):
+        dup = int(np.flatnonzero(np.bincount(taken) > 1)[0])
+        raise WorkbenchError(f"motion joint names: the motion's joint {motion_names[dup]!r} would play several "
+                             "joints; give names_map")
+    return out
+
+
+def _rotation_between(U: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """``(3, 3)``: the rotation taking unit directions ``U (k, 3)`` best onto ``V (k, 3)`` (no centring); the
+    shortest arc for one direction or for directions along one line."""
+    from scipy.spatial.transform import Rotation
+
+    if len(U) > 1 and np.linalg.matrix_rank(U, tol=1e-3) > 1 and np.linalg.matrix_rank(V, tol=1e-3) > 1:
+        R, _ = Rotation.align_vectors(V, U)
+        return R.as_matrix()
+    u = U.sum(axis=0) if len(U) > 1 and np.linalg.norm(U.sum(axis=0)) > 1e-6 else U[0]
+    v = V.sum(axis=0) if len(V) > 1 and np.linalg.norm(V.sum(axis=0)) > 1e-6 else V[0]
+    u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+    axis = np.cross(u, v)
+    s, c = np.linalg.norm(axis), float(u @ v)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(u, [1.0, 0, 0] if abs(u[0]) < 0.9 else [0, 1.0, 0])
+        return Rotation.from_rotvec(np.pi * perp / np.linalg.norm(perp)).as_matrix()
+    return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
+
+
+def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, *, names_map: dict | None = None,
+                 up=(0.0, 1.0, 0.0)) -> Motion:
+    """A motion of another skeleton (its own joints, names, proportions and rest pose), played by `skeleton`.
+
+    Mocap clips come on their performer's skeleton: a CMU clip rests in a T-pose with
+    splayed legs, in its own units, where a rigged character rests in its bind pose.
+    Taking its local rotations as they are would add the difference of the two rests
+    to every frame. Here every bone points where the clip's bone points:
+
+    * joints are matched by name (:func:`match_joints`); the root must be, and at least
+      half of the other joints (those with children);
+    * each matched joint ``j`` gets the rotation ``A_j`` taking its rest directions to
+      its matched child joints onto the clip's (the shortest arc for one child, a
+      least-squares fit for several; a joint without matched children keeps its
+      parent's); a root keeps its own rest orientation, turned by ``H``, the turn about
+      `up` from this skeleton's rest joints to the clip's (:func:`heading_rotation`);
+    * world rotations ``W_j(t) = H^T D_m(t) A_j Rw_j``, with ``D_m(t)`` the clip joint's
+      world rotation relative to its rest and ``Rw_j`` the joint's rest world rotation;
+      unmatched joints keep their rest pose relative to their parent;
+    * across the floor the root moves by the clip root's displacement scaled by the
+      leg-length ratio ``s`` (:func:`root_scale`) and turned by ``H^T``; up and down,
+      so that in every frame this skeleton's lowest joint is ``s`` times as high above
+      its floor (its lowest rest joint) as the clip's lowest joint is above the clip's
+      floor (the 5th percentile of that joint's height over the frames, not the
+      minimum: mocap toes dip through the floor on landings). Feet that stand in the
+      clip stand here, whatever the two skeletons' leg proportions.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        ``J`` joints, the one to play the motion.
+    motion_skeleton : Skeleton
+        The skeleton `motion` was recorded on.
+    motion : Motion
+        ``(frames, Jm)`` for `motion_skeleton`.
+    names_map : dict of str to str, keyword-only, optional
+        ``{joint of skeleton: joint of motion_skeleton}`` where the names differ.
+    up : (3,) float, keyword-only
+        The vertical of both skeletons (+y).
+
+    Returns
+    -------
+    Motion
+        ``(frames, J)`` with the clip's frame time and name.
+
+    Raises
+    ------
+    WorkbenchError
+        The root unmatched, too few joints matched, a matched joint whose nearest
+        matched ancestor is not an ancestor of its motion joint, a motion that does
+        not fit its skeleton, or non-finite results.
+
+    Examples
+    --------
+    >>> s = Skeleton(["hip", "knee", "foot"], [-1, 0, 1], [[0, 2.0, 0], [0, -1, 0], [0, -1, 0]])
+    >>> m = Skeleton(["hip", "knee", "foot"], [-1, 0, 1], [[0, 4.0, 0], [0, -2, 0], [2, 0, 0]])
+    >>> a = adapt_motion(s, m, Motion.rest(m))   # the clip rests with a bent knee: so does this leg, foot down
+    >>> np.round(joint_positions(s, a)[0], 6).tolist()
+    [[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+    """
+    from .. import skinning
+
+    motion.check_skeleton(motion_skeleton)
+    up = np.asarray(up, dtype=np.float64)
+    up = up / np.linalg.norm(up)
+    J = skeleton.n_joints
+    match = match_joints(skeleton.names, motion_skeleton.names, names_map=names_map)
+    have = match >= 0
+    roots = np.flatnonzero(skeleton.parents < 0)
+    if not np.all(have[roots]):
+        r = int(roots[~have[roots]][0])
+        raise WorkbenchError(f"adapt motion: the motion has no joint named {skeleton.names[r]!r} (the root); "
+                             "name its joint in names_map")
+    inner = np.array([len(skeleton.children(j)) > 0 for j in range(J)])
+    unmatched = [skeleton.names[j] for j in np.flatnonzero(inner & ~have)]
+    logger.info("motion %r: another skeleton (%d joints), played by bone directions; %d of the %d joints "
+                "matched%s", motion.name, motion_skeleton.n_joints, int(have.sum()), J,
+                f"; at rest relative to their parents: {', '.join(unmatched)}" if unmatched else "")
+    if have[inner].sum() * 2 < inner.sum():
+        raise WorkbenchError(f"adapt motion: only {int(have[inner].sum())} of the skeleton's {int(inner.sum())} "
+                             f"joints with children have a joint in the motion (missing: {unmatched[:5]}"
+                             f"{' ...' if len(unmatched) > 5 else ''}); give names_map")
+    # the nearest matched ancestor of every joint, and the hierarchy check
+    mpar = motion_skeleton.parents
+    anc = np.full(J, -1, dtype=np.int64)
+    for j, p in enumerate(skeleton.parents):
+        if p >= 0:
+            anc[j] = p if have[p] else anc[p]
+    for j in np.flatnonzero(have):
+        a = anc[j]
+        if a < 0:
+            continue
+        k = mpar[match[j]]
+        while k >= 0 and k != match[a]:
+            k = mpar[k]
+        if k < 0:
+            raise WorkbenchError(f"adapt motion: joint {skeleton.names[j]!r} hangs below "
+                                 f"{skeleton.names[a]!r}, but its motion joint "
+                                 f"{motion_skeleton.names[match[j]]!r} does not hang below "
+                                 f"{motion_skeleton.names[match[a]]!r}")
+    Ps, Pm = skinning.joint_positions(skeleton), skinning.joint_positions(motion_skeleton)
+    size = max(float(np.ptp(Ps, axis=0).max()), 1e-12)
+    size_m = max(float(np.ptp(Pm, axis=0).max()), 1e-12)
+    H = heading_rotation(Ps[have], Pm[match[have]], up=up)
+    A = np.empty((J, 3, 3))
+    for j in range(J):
+        if not have[j] or skeleton.parents[j] < 0:
+            A[j] = H if skeleton.parents[j] < 0 or anc[j] < 0 else A[anc[j]]
+            continue
+        kids = np.flatnonzero(have & (anc == j))
+        U, V = Ps[kids] - Ps[j], Pm[match[kids]] - Pm[match[j]]
+        ok = (np.linalg.norm(U, axis=1) > 1e-6 * size) & (np.linalg.norm(V, axis=1) > 1e-6 * size_m)
+        if not ok.any():
+            A[j] = A[anc[j]] if anc[j] >= 0 else H
+            continue
+        U = U[ok] / np.linalg.norm(U[ok], axis=1, keepdims=True)
+        V = V[ok] / np.linalg.norm(V[ok], axis=1, keepdims=True)
+        A[j] = _rotation_between(U, V)
+    Gm = skinning.forward_kinematics(motion_skeleton, motion)
+    Rwm = skinning.rest_world_transforms(motion_skeleton)[:, :3, :3]
+    Rws = skinning.rest_world_transforms(skeleton)[:, :3, :3]
+    F = motion.n_frames
+    W = np.empty((F, J, 3, 3))
+    R = np.empty((F, J, 3, 3))
+    for j, p in enumerate(skeleton.parents):
+        Wp = np.broadcast_to(np.eye(3), (F, 3, 3)) if p < 0 else W[:, p]
+        if have[j]:
+            D = Gm[:, match[j], :3, :3] @ Rwm[match[j]].T
+            W[:, j] = H.T @ D @ (A[j] @ Rws[j])
+            R[:, j] = skeleton.rest_rotations[j].T @ np.swapaxes(Wp, 1, 2) @ W[:, j]
+        else:
+            R[:, j] = np.eye(3)
+            W[:, j] = Wp @ skeleton.rest_rotations[j]
+    T = np.broadcast_to(skeleton.offsets, (F, J, 3)).copy()
+    s = root_scale(motion_skeleton, skeleton)
+    for r in roots:                                   # across the floor: the clip's root path, scaled and turned
+        d = (Gm[:, match[r], :3, 3] - Pm[match[r]]) @ H
+        T[:, r] += s * (d - np.outer(d @ up, up))
+    # up: the lowest joint as high above this skeleton's floor (its lowest rest joint) as the clip's lowest
+    # joint is above the clip's floor (the 5th percentile of its lowest joint over the frames), scaled
+    lowest_m = (Gm[:, :, :3, 3] @ up).min(axis=1)
+    lowest = (skinning.forward_kinematics(skeleton, Motion(motion.frame_time, R, T))[:, :, :3, 3] @ up).min(axis=1)
+    lift = float((Ps @ up).min()) + s * (lowest_m - np.percentile(lowest_m, 5)) - lowest
+    T[:, roots] += lift[:, None, None] * up
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(T))):
+        raise WorkbenchError("adapt motion: non-finite rotations or translations")
+    return Motion(motion.frame_time, R, T, name=motion.name)
