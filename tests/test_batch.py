@@ -301,3 +301,23 @@ def test_makehuman_variants_on_two_workers_match_a_direct_transfer(cluster, tmp_
     assert max(d.values()) <= 1e-12 * max(scale, 1.0), d
     r.save(tmp_path / "direct" / stem)
     assert compare_outputs(tmp_path / "out", tmp_path / "direct", stems=[stem]).files_identical.all()
+
+
+def test_a_source_spec_plays_a_clip_of_another_skeleton_with_its_names(tube, tmp_path):
+    from workbench.io.bvh import write_bvh
+    from workbench.model import Motion, Skeleton
+    from workbench.skinning import joint_positions
+    # the tube's chain, three times as large, bent sideways in its rest, one joint named otherwise
+    names = ["root", "lower", "mid", "upper", "upper_end"]
+    clip_skel = Skeleton(names, [-1, 0, 1, 2, 3], [[0, 0, 0], [0, 1.5, 0], [1.8, 3.0, 0], [0, 3.6, 0], [0, 3.3, 0]],
+                         end_sites=[False, False, False, False, True])
+    clip = tmp_path / "clip.bvh"
+    write_bvh(clip, clip_skel, Motion.rest(clip_skel, n_frames=4))
+    c = SourceSpec(tube / "src.dae", motion=clip, motion_names={"middle": "mid"}).load()
+    assert c.motion.n_frames == 4 and c.motion.name == "clip"
+    P, Pc = joint_positions(c.skeleton, c.motion)[0], joint_positions(clip_skel)
+    u, v = P[2] - P[1], Pc[2] - Pc[1]                    # lower -> middle leans as the clip's does
+    assert u @ v / np.linalg.norm(u) / np.linalg.norm(v) == pytest.approx(1.0, abs=1e-9)
+    code = _main(["--source", str(tube / "src.dae"), "--motion", str(clip), "--motion-names", "middle",
+                  "--targets", str(tube / "targets"), "--auto-landmarks", "--out", str(tmp_path / "o")])
+    assert code == 2 and not (tmp_path / "o").exists()

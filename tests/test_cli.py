@@ -141,3 +141,37 @@ def test_demo_character_reads_back_in_pycollada_and_assimp(demo_out):
     posed = pose_mesh(c, frames=[0, 17, 45])
     for k, f in enumerate([0, 17, 45]):
         assert np.abs(assimp_pose(scene, f) / meter - posed[k][corners]).max() < 1e-5 * size
+
+
+def test_transfer_command_plays_a_cmu_mocap_clip(demo_out, tmp_path, capsys, caplog):
+    import logging
+    from workbench.experiments.characters import default_testdata
+    clip = default_testdata() / "cmu_01_01.bvh"
+    if not clip.is_file():
+        pytest.skip(f"{clip} is absent (the shared testdata folder is only present on CI)")
+    src = tmp_path / "src"
+    assert main(["assets", "export", "makehuman", "--rig", "cmu_mb", "--out", str(src)]) == 0
+    out = tmp_path / "t"
+    args = ["transfer", "--source", str(src / "character.dae"), "--motion", str(clip),
+            "--target", str(demo_out / "child" / "character.obj"), "--auto-landmarks", "--out", str(out)]
+    with caplog.at_level(logging.INFO, logger="workbench.stages.retarget"):
+        assert main(args + ["--motion-names", "LeftHandFinger1=LFingers,RightHandFinger1=RFingers,"
+                                              "LeftHandFinger1_end=LFingers_End,RightHandFinger1_end=RFingers_End"]) == 0
+    assert "played by bone directions; 38 of the 38 joints matched" in caplog.text
+    c = read_collada(out / "character.dae")
+    assert c.motion.n_frames == 2752 and c.motion.fps == pytest.approx(120, abs=0.01)
+    from workbench.skinning import joint_positions
+    P = joint_positions(c.skeleton, c.motion)
+    height = np.ptp(c.mesh.V[:, 1])
+    # the clip starts standing: so does the child, its lowest joint where it rests
+    assert abs(P[0, :, 1].min() - joint_positions(c.skeleton)[:, 1].min()) < 0.01 * height
+    assert np.ptp(P[:, 0, 2]) > 0.5 * height                    # and hops forward
+    code = main(args + ["--motion-names", "LeftHandFinger1", "--overwrite"])
+    assert code == 2 and "SOURCE_JOINT=MOTION_JOINT" in capsys.readouterr().err
+
+
+def test_cli_docstring_examples():
+    import doctest
+    from workbench import cli
+    result = doctest.testmod(cli)
+    assert result.attempted > 0 and result.failed == 0

@@ -194,3 +194,48 @@ def test_target_with_a_hole_and_a_second_component_is_rigged(tmp_path, caplog):
     assert "2 components" in caplog.text
     assert r.skin.n_vertices == holed.n_vertices and np.all(np.isfinite(r.skin.dense()))
     assert np.allclose(r.skin.dense().sum(axis=1), 1)
+
+
+def test_a_cmu_clip_plays_on_makehuman_cmu_rig_by_bone_directions(tmp_path, caplog):
+    import logging
+    from workbench.assets.makehuman import Shape, load_character
+    from workbench.experiments.characters import default_testdata
+    from workbench.io import load_source
+    from workbench.io.bvh import read_bvh
+    from workbench.io.collada import write_collada
+    from workbench.skinning import joint_positions
+    clip = default_testdata() / "cmu_01_01.bvh"
+    if not clip.is_file():
+        pytest.skip(f"{clip} is absent (the shared testdata folder is only present on CI)")
+    path = tmp_path / "cmu_mb.dae"
+    write_collada(path, load_character("cmu_mb", shape=Shape()))
+    with caplog.at_level(logging.INFO, logger="workbench.stages.retarget"):
+        c = load_source(path, motion=clip)
+    # CMU's finger chains are named otherwise: they keep their rest pose on the hands
+    assert "at rest relative to their parents: LeftHandFinger1, RightHandFinger1" in caplog.text
+    assert c.motion.n_frames == 2752 and c.motion.name == "cmu_01_01"
+    sk, mo = read_bvh(clip)
+    P, Pc = joint_positions(c.skeleton, c.motion), joint_positions(sk, mo)
+    names = list(sk.names)
+    for bone in ("LeftUpLeg", "LeftLeg", "RightLeg", "LeftArm", "RightForeArm", "Neck1"):
+        j = c.skeleton.index(bone)
+        kid = int(c.skeleton.children(j)[0])
+        u = P[:, kid] - P[:, j]
+        v = Pc[:, names.index(c.skeleton.names[kid])] - Pc[:, names.index(bone)]
+        cos = (u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.5, bone   # the clip and the body face alike
+    # the clip starts in a T-pose, which the body (resting in an A-pose) takes: arms level
+    arm = P[0, c.skeleton.index("LeftHand")] - P[0, c.skeleton.index("LeftArm")]
+    assert abs(arm[1]) < 0.15 * np.linalg.norm(arm)
+    # the same skeleton's own BVH still plays as local rotations (no adaptation, nothing logged)
+    from workbench.io.bvh import write_bvh
+    own = tmp_path / "own.bvh"
+    src = load_character("cmu_mb", shape=Shape(), motion=None)
+    from workbench.assets.motions import generate_motion
+    walk = generate_motion(src.skeleton, "walk", n_frames=5)
+    write_bvh(own, src.skeleton, walk)
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="workbench.stages.retarget"):
+        d = load_source(path, motion=own)
+    assert "bone directions" not in caplog.text
+    np.testing.assert_allclose(joint_positions(d.skeleton, d.motion), joint_positions(src.skeleton, walk), atol=1e-4)

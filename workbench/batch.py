@@ -203,6 +203,8 @@ class SourceSpec:
         A skinned Collada file.
     skeleton, motion : str or PathLike, optional
         BVH files (see :func:`workbench.io.load_source`).
+    motion_names : dict of str to str, optional
+        ``{source joint: motion joint}`` where a mocap clip's names differ.
 
     Notes
     -----
@@ -213,6 +215,7 @@ class SourceSpec:
     dae: str | os.PathLike
     skeleton: str | os.PathLike | None = None
     motion: str | os.PathLike | None = None
+    motion_names: dict | None = None
 
     def paths(self) -> list:
         """The files read, as absolute ``Path`` objects (``dae`` first)."""
@@ -229,16 +232,18 @@ class SourceSpec:
         """The :class:`~workbench.model.Character` (via :func:`workbench.io.load_source`), in its bind pose."""
         self.check()
         key = tuple((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in self.paths())
+        key += (tuple(sorted((self.motion_names or {}).items())),)
         return _load_source_cached(key, *[str(p) if p is not None else None
-                                          for p in (self.dae, self.skeleton, self.motion)])
+                                          for p in (self.dae, self.skeleton, self.motion)],
+                                   motion_names=self.motion_names)
 
 
-def _load_source_cached(key, dae, skeleton, motion):
+def _load_source_cached(key, dae, skeleton, motion, *, motion_names=None):
     cache = _SOURCE_CACHE
     if key not in cache:
         from .io import load_source
         cache.clear()                                   # one source a process is enough
-        cache[key] = load_source(dae, skeleton=skeleton, motion=motion)
+        cache[key] = load_source(dae, skeleton=skeleton, motion=motion, motion_names=motion_names)
     return cache[key]
 
 
@@ -791,7 +796,11 @@ def add_batch_parser(subparsers):
                     "2: nothing ran (bad arguments or inputs).")
     p.add_argument("--source", default=None, help="the rigged source: a skinned Collada file (.dae)")
     p.add_argument("--skeleton", default=None, help="a BVH with the source's hierarchy and motion (optional)")
-    p.add_argument("--motion", default=None, help="a BVH motion of the source skeleton (optional)")
+    p.add_argument("--motion", default=None,
+                   help="a BVH motion (optional): of the source's skeleton, or of another one (a mocap clip), "
+                        "then played by bone directions")
+    p.add_argument("--motion-names", default=None, metavar="SRC=CLIP,...",
+                   help="source joints and the motion's joints that play them, where the names differ")
     p.add_argument("--targets", nargs="+", default=None, help="a folder of .obj/.dae meshes, or mesh files")
     lm = p.add_mutually_exclusive_group()
     lm.add_argument("--auto-landmarks", action="store_true", help="find landmarks automatically")
@@ -860,7 +869,8 @@ def run_batch_args(args) -> tuple:
     cache = not args.no_cache
     if args.makehuman_variants is not None:
         given = [o for o, v in (("--source", args.source), ("--skeleton", args.skeleton),
-                                ("--motion", args.motion), ("--targets", args.targets),
+                                ("--motion", args.motion), ("--motion-names", args.motion_names),
+                                ("--targets", args.targets),
                                 ("--landmarks-dir", args.landmarks_dir)) if v]
         if given:
             raise WorkbenchError(f"batch: --makehuman-variants replaces {', '.join(given)}")
@@ -886,7 +896,9 @@ def run_batch_args(args) -> tuple:
             raise WorkbenchError("batch: give --source and --targets (or --makehuman-variants N)")
         if not args.auto_landmarks and not args.landmarks_dir:
             raise WorkbenchError("batch: give --auto-landmarks or --landmarks-dir DIR")
-        source = SourceSpec(args.source, skeleton=args.skeleton, motion=args.motion)
+        from .cli import joint_pairs
+        source = SourceSpec(args.source, skeleton=args.skeleton, motion=args.motion,
+                            motion_names=joint_pairs(args.motion_names))
         targets = args.targets[0] if len(args.targets) == 1 and Path(args.targets[0]).is_dir() else args.targets
         landmarks = "auto" if args.auto_landmarks else args.landmarks_dir
     t0 = time.perf_counter()

@@ -149,6 +149,26 @@ _CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment"
                 "final model")
 
 
+def joint_pairs(text: str | None) -> dict | None:
+    """``--motion-names``: ``"a=b,c=d"`` as ``{"a": "b", "c": "d"}`` (None for None).
+
+    Examples
+    --------
+    >>> joint_pairs("LeftHandFinger1=LFingers, RightHandFinger1=RFingers")
+    {'LeftHandFinger1': 'LFingers', 'RightHandFinger1': 'RFingers'}
+    """
+    if text is None:
+        return None
+    pairs = {}
+    for item in text.split(","):
+        name, sep, other = item.partition("=")
+        if not sep or not name.strip() or not other.strip():
+            raise WorkbenchError(f"--motion-names: expected SOURCE_JOINT=MOTION_JOINT pairs separated by commas, "
+                                 f"got {item!r}")
+        pairs[name.strip()] = other.strip()
+    return pairs
+
+
 def _cmd_transfer(args) -> int:
     from .io import load_mesh, load_source
     from .transfer import transfer
@@ -157,7 +177,8 @@ def _cmd_transfer(args) -> int:
     for p in inputs:
         if not Path(p).is_file():
             raise WorkbenchError("no such file", path=p)
-    source = load_source(args.source, skeleton=args.skeleton, motion=args.motion)
+    source = load_source(args.source, skeleton=args.skeleton, motion=args.motion,
+                         motion_names=joint_pairs(args.motion_names))
     target = load_mesh(args.target)
     if not target.name:
         import dataclasses
@@ -249,7 +270,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("transfer", help="give a target mesh a source character's skeleton, skin and motion")
     tr.add_argument("--source", required=True, help="the rigged source: a skinned Collada file (.dae)")
     tr.add_argument("--skeleton", default=None, help="a BVH with the source's hierarchy and motion (optional)")
-    tr.add_argument("--motion", default=None, help="a BVH motion of the source skeleton (optional)")
+    tr.add_argument("--motion", default=None,
+                    help="a BVH motion (optional): of the source's skeleton, or of another one (a mocap clip), "
+                         "then played by bone directions")
+    tr.add_argument("--motion-names", default=None, metavar="SRC=CLIP,...",
+                    help="source joints and the motion's joints that play them, where the names differ")
     tr.add_argument("--target", required=True, help="the target mesh (.obj or .dae)")
     lm = tr.add_mutually_exclusive_group(required=True)
     lm.add_argument("--landmarks", default=None, help="landmark pairs (JSON)")

@@ -75,8 +75,33 @@ def _match_names(wanted, available) -> list:
     return [exact.get(n, loose.get(_name_key(n))) for n in wanted]
 
 
+def _rests_alike(c: Character, sk_m, idx) -> bool:
+    """Whether every matched joint of the motion's skeleton rests where the source's does (1e-3 of its size)."""
+    import numpy as np
+
+    from ..skinning import joint_positions
+
+    P, P_m = joint_positions(c.skeleton), joint_positions(sk_m)
+    size = float(np.ptp(c.mesh.V, axis=0).max()) or 1.0
+    pairs = [(j, i) for j, i in enumerate(idx) if i is not None]
+    return all(np.linalg.norm(P[j] - P_m[i]) <= 1e-3 * size for j, i in pairs)
+
+
+def _adapted(c: Character, sk_m, mo, path: Path, names: dict | None):
+    """The motion of another skeleton, played by the source's by bone directions."""
+    import dataclasses
+
+    from ..stages.retarget import adapt_motion
+
+    try:
+        out = adapt_motion(c.skeleton, sk_m, dataclasses.replace(mo, name=path.stem), names_map=names)
+    except WorkbenchError as exc:
+        raise WorkbenchError(exc.message, path=path) from None
+    return out
+
+
 def load_source(path: str | os.PathLike, *, skeleton: str | os.PathLike | None = None,
-                motion: str | os.PathLike | None = None) -> Character:
+                motion: str | os.PathLike | None = None, motion_names: dict | None = None) -> Character:
     """A rigged source character from files: Collada skin (+ BVH skeleton) (+ BVH motion).
 
     Parameters
@@ -89,8 +114,17 @@ def load_source(path: str | os.PathLike, *, skeleton: str | os.PathLike | None =
         characters such as ``:``), its rest pose must be the skin's bind pose
         (to 1e-3 of the model's size), and every weighted joint must be in it.
     motion : str or PathLike, keyword-only, optional
-        A BVH motion of the same skeleton (joints matched by name; its offsets
-        are replaced by the source's, its rotations taken as local rotations).
+        A BVH motion. Of the same skeleton (every joint there by name, resting
+        where the source's rests, to 1e-3 of the model's size): its offsets are
+        replaced by the source's and its rotations taken as local rotations.
+        Of another skeleton (a mocap clip on its performer's: other rest pose,
+        units, some names): played by bone directions
+        (:func:`workbench.stages.retarget.adapt_motion`), every matched bone
+        pointing where the clip's does, the root's path scaled by the leg
+        lengths, the lowest joint kept as far above the floor as the clip's;
+        unmatched joints keep their rest pose relative to their parent (logged).
+    motion_names : dict of str to str, keyword-only, optional
+        ``{source joint: motion joint}`` for names that differ (another skeleton only).
 
     Returns
     -------
@@ -147,9 +181,8 @@ def load_source(path: str | os.PathLike, *, skeleton: str | os.PathLike | None =
         leaf = np.array([len(c.skeleton.children(j)) == 0 for j in range(c.skeleton.n_joints)])
         ends = c.skeleton.end_sites | (leaf & (np.diff(Wc.indptr) == 0))    # BVH End Sites have no names
         missing = [n for n, i, e in zip(c.skeleton.names, idx, ends) if i is None and not e]
-        if missing:
-            raise WorkbenchError(f"the motion has no joint named {missing[0]!r} ({len(missing)} of the source's "
-                                 f"{int((~ends).sum())} joints are missing)", path=motion)
+        if motion_names or missing or not _rests_alike(c, sk_m, idx):
+            return c.with_motion(_adapted(c, sk_m, mo, motion, motion_names))
         for j, p in enumerate(c.skeleton.parents):
             if p >= 0 and idx[j] is not None and sk_m.parents[idx[j]] != idx[p]:
                 raise WorkbenchError(f"joint {c.skeleton.names[j]!r}: its parent in the motion differs from the "
