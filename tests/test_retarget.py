@@ -367,13 +367,13 @@ def test_unmatched_joints_keep_their_rest_pose_and_names_map_matches_them(humano
     skel, _ = humanoid
     clip_skel, _ = _clip_skeleton(skel, prefix="")
     names = list(clip_skel.names)
-    names[skel.index("lowerarm01.L")] = "LeftForeArm"
+    names[skel.index("lowerarm01.L")] = "forearm_of_the_clip"          # no name that a rig uses
     renamed = dataclasses.replace(clip_skel, names=names)
     motion = generate_motion(clip_skel, "walk", n_frames=6)
     a = adapt_motion(skel, renamed, motion)
     j = skel.index("lowerarm01.L")
     np.testing.assert_allclose(a.rotations[:, j], np.broadcast_to(np.eye(3), (6, 3, 3)))
-    b = adapt_motion(skel, renamed, motion, names_map={"lowerarm01.L": "LeftForeArm"})
+    b = adapt_motion(skel, renamed, motion, names_map={"lowerarm01.L": "forearm_of_the_clip"})
     c = adapt_motion(skel, clip_skel, motion)
     np.testing.assert_allclose(b.rotations, c.rotations, atol=1e-12)
     assert not np.allclose(a.rotations[:, j], c.rotations[:, j])
@@ -387,8 +387,11 @@ def test_match_joints_strips_prefixes_and_folds_case_when_unambiguous():
         match_joints(["Hips"], ["Hips"], names_map={"Neck": "Hips"})
     with pytest.raises(WorkbenchError, match="no joint 'Chest'"):
         match_joints(["Hips"], ["Hips"], names_map={"Hips": "Chest"})
-    with pytest.raises(WorkbenchError, match="would play several"):
-        match_joints(["Hips", "Pelvis"], ["Hips"], names_map={"Pelvis": "Hips"})
+    with pytest.raises(WorkbenchError, match="to several joints"):
+        match_joints(["Hips", "Pelvis"], ["Hips"], names_map={"Hips": "Hips", "Pelvis": "Hips"})
+    # a looser level never takes what a stricter one matched: "Root" does not fold onto "root"'s joint
+    assert match_joints(["Root", "root"], ["mixamorig:root"]).tolist() == [-1, 0]
+    assert match_joints(["Hips", "Pelvis"], ["Hips"], names_map={"Pelvis": "Hips"}).tolist() == [-1, 0]
 
 
 def test_adapt_motion_refuses_what_it_cannot_match(humanoid):
@@ -401,7 +404,7 @@ def test_adapt_motion_refuses_what_it_cannot_match(humanoid):
     with pytest.raises(WorkbenchError, match="no joint named 'root' \\(the root\\)"):
         adapt_motion(skel, dataclasses.replace(clip_skel, names=names), motion)
     few = [n if k in (0, 1) else f"other{k}" for k, n in enumerate(clip_skel.names)]
-    with pytest.raises(WorkbenchError, match="joints with children have a joint in the motion"):
+    with pytest.raises(WorkbenchError, match="no joint named as 13 of the skeleton's 15 joints with children"):
         adapt_motion(skel, dataclasses.replace(clip_skel, names=few), motion)
     swapped = list(clip_skel.names)              # the left knee's name on the right knee and back
     a, b = skel.index("lowerleg01.L"), skel.index("lowerleg01.R")
@@ -411,3 +414,47 @@ def test_adapt_motion_refuses_what_it_cannot_match(humanoid):
     two = Skeleton(["a", "b"], [-1, 0], [[0, 0, 0], [0, 1.0, 0]])
     with pytest.raises(WorkbenchError):
         adapt_motion(skel, clip_skel, Motion.rest(two))      # a motion that is not of its skeleton
+
+
+CMU_NAMES = {"root": "Hips", "spine05": "LowerBack", "spine03": "Spine", "neck01": "Neck", "head": "Head",
+             "upperleg01.L": "LeftUpLeg", "lowerleg01.L": "LeftLeg", "foot.L": "LeftFoot",
+             "upperleg01.R": "RightUpLeg", "lowerleg01.R": "RightLeg", "foot.R": "RightFoot",
+             "upperarm01.L": "LeftArm", "lowerarm01.L": "LeftForeArm", "wrist.L": "LeftHand",
+             "upperarm01.R": "RightArm", "lowerarm01.R": "RightForeArm", "wrist.R": "RightHand"}
+
+
+def test_body_parts_match_where_the_names_differ(humanoid):
+    """MakeHuman's names on the body, CMU's on the clip: the rigs' body parts pair them."""
+    from workbench.stages.retarget import adapt_motion
+    skel, _ = humanoid
+    clip_skel, turn = _clip_skeleton(skel, prefix="")
+    clip_skel = dataclasses.replace(clip_skel, names=[CMU_NAMES.get(n, f"clip_{n}") for n in skel.names])
+    motion = generate_motion(clip_skel, "walk", n_frames=12)
+    by_part = adapt_motion(skel, clip_skel, motion)
+    by_name = adapt_motion(skel, clip_skel, motion, names_map=CMU_NAMES)
+    np.testing.assert_allclose(by_part.rotations, by_name.rotations, atol=1e-12)
+    X, Xc = joint_positions(skel, by_part), joint_positions(clip_skel, motion)
+    for p, j in (("upperleg01.L", "lowerleg01.L"), ("lowerarm01.R", "wrist.R")):
+        p, j = skel.index(p), skel.index(j)
+        u, v = X[:, j] - X[:, p], (Xc[:, j] - Xc[:, p]) @ turn
+        np.testing.assert_allclose((u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1), 1.0,
+                                   atol=1e-10)
+
+
+def test_a_floor_root_stays_and_the_joint_below_it_carries_the_path(humanoid, clip):
+    """A game rig's ``Root`` (on the floor, one child, not in the clip) keeps its rest; the pelvis walks."""
+    from workbench.stages.retarget import adapt_motion
+    skel, clip_skel, clip_motion, turn, adapted = clip
+    floor_y = joint_positions(skel)[:, 1].min()
+    names = ["Root"] + list(skel.names)
+    parents = np.r_[-1, np.asarray(skel.parents) + 1]
+    offsets = np.vstack([[0.0, floor_y, 0.0], skel.offsets])
+    offsets[1] = skel.offsets[0] - offsets[0]
+    game = Skeleton(names, parents, offsets, end_sites=np.r_[False, skel.end_sites])
+    a = adapt_motion(game, clip_skel, clip_motion)
+    np.testing.assert_allclose(a.rotations[:, 0], np.broadcast_to(np.eye(3), (clip_motion.n_frames, 3, 3)))
+    np.testing.assert_allclose(a.translations[:, 0], np.broadcast_to(offsets[0], (clip_motion.n_frames, 3)))
+    np.testing.assert_allclose(joint_positions(game, a)[:, 1:], joint_positions(skel, adapted), atol=1e-9)
+    two_children = Skeleton(["Root", "a", "b"], [-1, 0, 0], [[0, 0, 0], [0, 1.0, 0], [0, 2.0, 0]])
+    with pytest.raises(WorkbenchError, match="no joint named 'Root' \\(the root\\)"):
+        adapt_motion(two_children, clip_skel, clip_motion, names_map={"a": "mixamorig:root", "b": "mixamorig:spine05"})

@@ -239,3 +239,32 @@ def test_a_cmu_clip_plays_on_makehuman_cmu_rig_by_bone_directions(tmp_path, capl
         d = load_source(path, motion=own)
     assert "bone directions" not in caplog.text
     np.testing.assert_allclose(joint_positions(d.skeleton, d.motion), joint_positions(src.skeleton, walk), atol=1e-4)
+
+
+@pytest.mark.parametrize("rig", ["default", "game_engine", "mixamo"])
+def test_a_cmu_clip_plays_on_other_rigs_by_their_body_parts(rig):
+    """MakeHuman's own names (upperleg01.L), a game rig's (thigh_l, under a floor Root), Mixamo's prefixed
+    ones: the body parts pair them with CMU's, and the limbs point where the clip's do."""
+    from workbench.assets.makehuman import Shape, load_character
+    from workbench.assets.motions import find_roles
+    from workbench.experiments.characters import default_testdata
+    from workbench.io.bvh import read_bvh
+    from workbench.skinning import joint_positions
+    from workbench.stages.retarget import adapt_motion
+    clip = default_testdata() / "cmu_01_01.bvh"
+    if not clip.is_file():
+        pytest.skip(f"{clip} is absent (the shared testdata folder is only present on CI)")
+    sk, mo = read_bvh(clip)
+    mo = mo.frames(slice(0, 2752, 8))
+    body = load_character(rig, shape=Shape()).skeleton
+    a = adapt_motion(body, sk, mo)
+    P, Pc = joint_positions(body, a), joint_positions(sk, mo)
+    roles, roles_c = find_roles(body), find_roles(sk)
+    for top, low in (("upper_leg.L", "lower_leg.L"), ("lower_leg.R", "foot.R"), ("upper_arm.L", "lower_arm.L"),
+                     ("lower_arm.R", "hand.R")):
+        u = P[:, roles[low]] - P[:, roles[top]]
+        v = Pc[:, roles_c[low]] - Pc[:, roles_c[top]]
+        cos = (u * v).sum(-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.5, (rig, low)
+    pelvis = roles["pelvis"]
+    assert np.ptp(P[:, pelvis, 2]) > 1.5 * np.ptp(joint_positions(body)[:, 1])   # three hops forward and back

@@ -26,7 +26,7 @@ from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
 from ..skinning import rest_world_transforms
 
-__all__ = ["MOTIONS", "generate_motion", "find_roles", "body_axes"]
+__all__ = ["MOTIONS", "REQUIRED_ROLES", "generate_motion", "find_roles", "body_axes"]
 
 MOTIONS = ("walk", "wave", "squat")
 
@@ -48,7 +48,7 @@ _ROLE_NAMES = {
 for _role in [r for r in _ROLE_NAMES if r.endswith(".L")]:
     _ROLE_NAMES[_role[:-2] + ".R"] = [n.replace(".L", ".R").replace("Left", "Right").replace("_l", "_r")
                                       for n in _ROLE_NAMES[_role]]
-_REQUIRED = ("pelvis", "upper_leg.L", "upper_leg.R", "lower_leg.L", "lower_leg.R",
+REQUIRED_ROLES = ("pelvis", "upper_leg.L", "upper_leg.R", "lower_leg.L", "lower_leg.R",
              "upper_arm.L", "upper_arm.R", "lower_arm.L", "lower_arm.R")
 
 
@@ -77,7 +77,7 @@ def find_roles(skeleton: Skeleton) -> dict:
             if n in by_name and by_name[n] not in roles.values():
                 roles[role] = by_name[n]
                 break
-    missing = [r for r in _REQUIRED if r not in roles]
+    missing = [r for r in REQUIRED_ROLES if r not in roles]
     if missing:
         raise WorkbenchError(f"generate_motion: no joint for role {missing[0]!r} "
                              f"(looked for {_ROLE_NAMES[missing[0]]}); the skeleton is not a known humanoid rig")

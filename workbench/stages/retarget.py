@@ -33,6 +33,7 @@ import logging
 
 import numpy as np
 
+from ..assets.motions import REQUIRED_ROLES, find_roles
 from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
 from ..skinning import joint_positions, rest_world_transforms
@@ -45,8 +46,6 @@ __all__ = ["leg_length", "root_scale", "heading_of", "heading_rotation", "retarg
 
 def leg_length(skeleton: Skeleton) -> float:
     """Mean hip -> knee -> ankle length of both legs (or the total bone length if no legs are recognised)."""
-    from ..assets.motions import find_roles
-
     P = joint_positions(skeleton)
     try:
         roles = find_roles(skeleton)
@@ -218,10 +217,11 @@ def _name_keys(name: str) -> tuple[str, str, str]:
 def match_joints(names, motion_names, *, names_map: dict | None = None) -> np.ndarray:
     """``(J,) int64``: the motion joint playing each joint of `names`, ``-1`` where none does.
 
-    A name matches exactly; else by the first of the looser keys of :func:`_name_keys`
-    (sanitised, without a ``prefix:``, ignoring case) that one motion joint alone has.
-    `names_map` (``{joint name: motion joint name}``) is looked up first and must
-    name joints that exist.
+    `names_map` (``{joint name: motion joint name}``) comes first and must name joints
+    that exist. Then, level by level, names match exactly, sanitised, without a
+    ``prefix:``, ignoring case (:func:`_name_keys`): a motion joint is taken at the
+    first level where one key alone names it and one joint alone claims it, so a
+    looser level never takes what a stricter one matched.
 
     Examples
     --------
@@ -245,21 +245,24 @@ def match_joints(names, motion_names, *, names_map: dict | None = None) -> np.nd
             if names_map[n] not in exact:
                 raise WorkbenchError(f"motion joint names: the motion has no joint {names_map[n]!r} (for {n!r})")
             out[j] = exact[names_map[n]]
-        elif n in exact:
-            out[j] = exact[n]
-        else:
-            for level, key in zip(levels, _name_keys(n)):
-                hit = level.get(key, ())
-                if len(hit) == 1:
-                    out[j] = hit[0]
-                    break
-                if len(hit) > 1:
-                    break                                # ambiguous: looser keys would not be surer
     taken = out[out >= 0]
     if len(np.unique(taken)) != len(taken):
         dup = int(np.flatnonzero(np.bincount(taken) > 1)[0])
-        raise WorkbenchError(f"motion joint names: the motion's joint {motion_names[dup]!r} would play several "
-                             "joints; give names_map")
+        raise WorkbenchError(f"motion joint names: names_map gives the motion's joint {motion_names[dup]!r} "
+                             "to several joints")
+    # level by level, so that a looser key never takes a joint a stricter one matches ("Root" and "root")
+    taken = set(taken.tolist())
+    keys = [(n,) + _name_keys(n) for n in names]
+    for level, index in enumerate([{n: [i] for n, i in exact.items()}] + levels):
+        claims: dict = {}
+        for j in np.flatnonzero(out < 0):
+            hit = index.get(keys[j][level], ())
+            if len(hit) == 1 and hit[0] not in taken:
+                claims.setdefault(hit[0], []).append(j)
+        for i, js in claims.items():
+            if len(js) == 1:                         # one joint alone claims it at this level
+                out[js[0]] = i
+                taken.add(i)
     return out
 
 
@@ -284,6 +287,14 @@ def _rotation_between(U: np.ndarray, V: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
 
 
+def _roles(skeleton: Skeleton) -> dict:
+    """:func:`workbench.assets.motions.find_roles`, or ``{}`` for a skeleton that is not a known humanoid rig."""
+    try:
+        return find_roles(skeleton)
+    except WorkbenchError:
+        return {}
+
+
 def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, *, names_map: dict | None = None,
                  up=(0.0, 1.0, 0.0)) -> Motion:
     """A motion of another skeleton (its own joints, names, proportions and rest pose), played by `skeleton`.
@@ -293,17 +304,21 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     Taking its local rotations as they are would add the difference of the two rests
     to every frame. Here every bone points where the clip's bone points:
 
-    * joints are matched by name (:func:`match_joints`); the root must be, and at least
-      half of the other joints (those with children);
+    * joints are matched by name (:func:`match_joints`), then by body part where both are
+      known humanoid rigs (:func:`workbench.assets.motions.find_roles`: MakeHuman's
+      ``upperleg01.L`` plays CMU's ``LeftUpLeg``); the root must be matched, or be a floor
+      joint above a single chain to a matched joint (a game rig's ``Root``), and so must
+      every body part found, or at least half of the joints with children;
     * each matched joint ``j`` gets the rotation ``A_j`` taking its rest directions to
       its matched child joints onto the clip's (the shortest arc for one child, a
       least-squares fit for several; a joint without matched children keeps its
-      parent's); a root keeps its own rest orientation, turned by ``H``, the turn about
-      `up` from this skeleton's rest joints to the clip's (:func:`heading_rotation`);
+      parent's); the matched joint nearest a root keeps its own rest orientation, turned
+      by ``H``, the turn about `up` from this skeleton's rest joints to the clip's
+      (:func:`heading_rotation`);
     * world rotations ``W_j(t) = H^T D_m(t) A_j Rw_j``, with ``D_m(t)`` the clip joint's
       world rotation relative to its rest and ``Rw_j`` the joint's rest world rotation;
       unmatched joints keep their rest pose relative to their parent;
-    * across the floor the root moves by the clip root's displacement scaled by the
+    * across the floor that joint moves by its clip joint's displacement scaled by the
       leg-length ratio ``s`` (:func:`root_scale`) and turned by ``H^T``; up and down,
       so that in every frame this skeleton's lowest joint is ``s`` times as high above
       its floor (its lowest rest joint) as the clip's lowest joint is above the clip's
@@ -332,7 +347,7 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     Raises
     ------
     WorkbenchError
-        The root unmatched, too few joints matched, a matched joint whose nearest
+        The root unmatched, too few joints or body parts matched, a matched joint whose nearest
         matched ancestor is not an ancestor of its motion joint, a motion that does
         not fit its skeleton, or non-finite results.
 
@@ -351,27 +366,36 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     up = up / np.linalg.norm(up)
     J = skeleton.n_joints
     match = match_joints(skeleton.names, motion_skeleton.names, names_map=names_map)
+    roles, roles_m = _roles(skeleton), _roles(motion_skeleton)
+    for role, j in roles.items():                    # names first; then the body parts both rigs have
+        k = roles_m.get(role)
+        if k is not None and match[j] < 0 and k not in match:
+            match[j] = k
     have = match >= 0
-    roots = np.flatnonzero(skeleton.parents < 0)
-    if not np.all(have[roots]):
-        r = int(roots[~have[roots]][0])
-        raise WorkbenchError(f"adapt motion: the motion has no joint named {skeleton.names[r]!r} (the root); "
-                             "name its joint in names_map")
-    inner = np.array([len(skeleton.children(j)) > 0 for j in range(J)])
-    unmatched = [skeleton.names[j] for j in np.flatnonzero(inner & ~have)]
-    logger.info("motion %r: another skeleton (%d joints), played by bone directions; %d of the %d joints "
-                "matched%s", motion.name, motion_skeleton.n_joints, int(have.sum()), J,
-                f"; at rest relative to their parents: {', '.join(unmatched)}" if unmatched else "")
-    if have[inner].sum() * 2 < inner.sum():
-        raise WorkbenchError(f"adapt motion: only {int(have[inner].sum())} of the skeleton's {int(inner.sum())} "
-                             f"joints with children have a joint in the motion (missing: {unmatched[:5]}"
-                             f"{' ...' if len(unmatched) > 5 else ''}); give names_map")
-    # the nearest matched ancestor of every joint, and the hierarchy check
-    mpar = motion_skeleton.parents
-    anc = np.full(J, -1, dtype=np.int64)
+    anc = np.full(J, -1, dtype=np.int64)             # the nearest matched ancestor of every joint
     for j, p in enumerate(skeleton.parents):
         if p >= 0:
             anc[j] = p if have[p] else anc[p]
+    for r in np.flatnonzero(skeleton.parents < 0):   # an unmatched root must be a floor joint above one chain
+        j = r
+        while not have[j] and len(skeleton.children(j)) == 1:
+            j = int(skeleton.children(j)[0])
+        if not have[j]:
+            raise WorkbenchError(f"adapt motion: the motion has no joint named {skeleton.names[r]!r} (the root); "
+                                 "name its joint in names_map")
+    inner = np.array([len(skeleton.children(j)) > 0 for j in range(J)])
+    unmatched = [skeleton.names[j] for j in np.flatnonzero(inner & ~have)]
+    listed = ", ".join(unmatched[:12]) + (f" ... ({len(unmatched)})" if len(unmatched) > 12 else "")
+    logger.info("motion %r: another skeleton (%d joints), played by bone directions; %d of the %d joints "
+                "matched%s", motion.name, motion_skeleton.n_joints, int(have.sum()), J,
+                f"; at rest relative to their parents: {listed}" if unmatched else "")
+    parts = bool(roles) and all(have[roles[r]] for r in REQUIRED_ROLES)
+    if not parts and have[inner].sum() * 2 < inner.sum():
+        raise WorkbenchError(f"adapt motion: the motion has no joint named as {len(unmatched)} of the skeleton's "
+                             f"{int(inner.sum())} joints with children ({', '.join(unmatched[:5])}"
+                             f"{' ...' if len(unmatched) > 5 else ''}), nor one for each of its body parts "
+                             "(pelvis, legs, arms); give names_map")
+    mpar = motion_skeleton.parents
     for j in np.flatnonzero(have):
         a = anc[j]
         if a < 0:
@@ -384,14 +408,15 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
                                  f"{skeleton.names[a]!r}, but its motion joint "
                                  f"{motion_skeleton.names[match[j]]!r} does not hang below "
                                  f"{motion_skeleton.names[match[a]]!r}")
+    top = np.flatnonzero(have & (anc < 0))           # the matched joints nearest the roots: they carry the path
     Ps, Pm = skinning.joint_positions(skeleton), skinning.joint_positions(motion_skeleton)
     size = max(float(np.ptp(Ps, axis=0).max()), 1e-12)
     size_m = max(float(np.ptp(Pm, axis=0).max()), 1e-12)
     H = heading_rotation(Ps[have], Pm[match[have]], up=up)
     A = np.empty((J, 3, 3))
     for j in range(J):
-        if not have[j] or skeleton.parents[j] < 0:
-            A[j] = H if skeleton.parents[j] < 0 or anc[j] < 0 else A[anc[j]]
+        if not have[j] or anc[j] < 0:                 # unmatched (not used), or a top joint: its own rest, turned
+            A[j] = H if anc[j] < 0 else A[anc[j]]
             continue
         kids = np.flatnonzero(have & (anc == j))
         U, V = Ps[kids] - Ps[j], Pm[match[kids]] - Pm[match[j]]
@@ -419,15 +444,20 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
             W[:, j] = Wp @ skeleton.rest_rotations[j]
     T = np.broadcast_to(skeleton.offsets, (F, J, 3)).copy()
     s = root_scale(motion_skeleton, skeleton)
-    for r in roots:                                   # across the floor: the clip's root path, scaled and turned
-        d = (Gm[:, match[r], :3, 3] - Pm[match[r]]) @ H
-        T[:, r] += s * (d - np.outer(d @ up, up))
+    # in the parent's frame (at rest above a top joint: the world's turned by Rws[p]), as row vectors
+    frame = [np.eye(3) if skeleton.parents[t] < 0 else Rws[skeleton.parents[t]] for t in top]
+    for t, Rp in zip(top, frame):                     # across the floor: the clip's path, scaled and turned
+        d = (Gm[:, match[t], :3, 3] - Pm[match[t]]) @ H
+        T[:, t] += s * (d - np.outer(d @ up, up)) @ Rp
     # up: the lowest joint as high above this skeleton's floor (its lowest rest joint) as the clip's lowest
     # joint is above the clip's floor (the 5th percentile of its lowest joint over the frames), scaled
     lowest_m = (Gm[:, :, :3, 3] @ up).min(axis=1)
-    lowest = (skinning.forward_kinematics(skeleton, Motion(motion.frame_time, R, T))[:, :, :3, 3] @ up).min(axis=1)
-    lift = float((Ps @ up).min()) + s * (lowest_m - np.percentile(lowest_m, 5)) - lowest
-    T[:, roots] += lift[:, None, None] * up
+    body = have | (anc >= 0)                          # not the floor joints above the top ones
+    G = skinning.forward_kinematics(skeleton, Motion(motion.frame_time, R, T))[..., :3, 3]
+    lowest = (G[:, body] @ up).min(axis=1)
+    lift = float((Ps[body] @ up).min()) + s * (lowest_m - np.percentile(lowest_m, 5)) - lowest
+    for t, Rp in zip(top, frame):
+        T[:, t] += np.outer(lift, up @ Rp)
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(T))):
         raise WorkbenchError("adapt motion: non-finite rotations or translations")
     return Motion(motion.frame_time, R, T, name=motion.name)
