@@ -233,7 +233,8 @@ def _cmd_transfer_benchmark(args) -> int:
     df, summary = bench.run_benchmark(out=args.out, shapes=tuple(args.shapes) if args.shapes else None,
                                       remeshes=tuple(args.remesh), correspondences=tuple(args.correspondence),
                                       skin_methods=tuple(args.skin), orientations=tuple(args.orientation),
-                                      rig=args.rig, n_landmarks=args.n_landmarks, seed=args.seed)
+                                      rig=args.rig, n_landmarks=args.n_landmarks, seed=args.seed,
+                                      mocap=None if args.mocap == "none" else args.mocap)
     cols = ["joint_mean_cm", "joint_max_cm", "weight_l1", "recall", "deform_mean_cm", "deform_max_cm",
             "seconds_skeleton_and_skin"]
     print(summary[cols].to_string(float_format=lambda v: f"{v:.3g}"))
@@ -337,6 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
     trb.add_argument("--rig", default="default")
     trb.add_argument("--n-landmarks", type=int, default=60)
     trb.add_argument("--seed", type=int, default=0)
+    trb.add_argument("--mocap", default="auto",
+                     help="a BVH clip to measure the deformation over as well (default auto: CMU 01_01 from "
+                          "../shared/testdata when present; none: skip)")
     trb.set_defaults(func=_cmd_transfer_benchmark)
     from .experiments.characters import add_characters_parser
     from .experiments.figures import add_figures_parser

@@ -57,6 +57,8 @@ ENTRIES = (
     Entry("Transfer", "transfer.md", "joints, bones, skin weights and deformation over the walk against the "
           "variants' true rigs, per skin method and orientation mode", _TRANSFER),
     Entry("Transfer", "transfer.csv", "the same, one row per pair and combination", _TRANSFER),
+    Entry("Transfer", "transfer_mocap.csv", "the deformation over CMU's mocap clip 01_01 (when the shared test "
+          "data is there), one row per pair and combination", _TRANSFER),
     Entry("Solvers", "solvers.md", "direct sparse solve against preconditioned and plain L-BFGS, per size", _SOLVERS),
     Entry("Solvers", "solvers.csv", "the same as a table", _SOLVERS),
     Entry("Solvers", "factorizations.md", "seconds to factorise and solve the body's operator (CHOLMOD, SuperLU, "
@@ -224,7 +226,7 @@ def experiment_steps(out, *, quick: bool = False) -> list:
                 remeshes=("decimate",), progress=False)),
             ("transfer", lambda: transfer_bench.run_benchmark(
                 out=out, shapes=("child",), remeshes=("decimate",), correspondences=("ours",),
-                skin_methods=("thesis",), orientations=("fit",), progress=False)),
+                skin_methods=("thesis",), orientations=("fit",), progress=False, mocap=None)),
             ("solvers", lambda: solvers.run_benchmark(out=out, sizes=(5000,))),
         ]
     else:

@@ -24,6 +24,12 @@ method and orientation mode is run. Measured against the truth:
 The baseline "closest" weights are Blender's Nearest Face Interpolated data
 transfer: each target vertex takes the weights interpolated at its closest
 point on the (similarity-aligned) source, with our skeleton.
+
+The generated walk is gentle; the same deformation is also measured over a real
+mocap clip (CMU 01_01 from the shared test data: hops, a crouch, a turn), played on
+the source's rig by bone directions (:func:`workbench.stages.retarget.adapt_motion`)
+and taken at 30 frames per second, for the thesis' skin with both orientation modes
+(``transfer_mocap.csv`` and a section of ``transfer.md``).
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ from ..metrics import weight_errors
 from .tables import markdown_table
 from ..errors import WorkbenchError
 
-__all__ = ["SKIN_METHODS", "ORIENTATIONS", "run_pair", "run_benchmark", "bone_angles"]
+__all__ = ["SKIN_METHODS", "ORIENTATIONS", "run_pair", "run_benchmark", "bone_angles", "mocap_motion"]
 
 SKIN_METHODS = ("thesis", "thesis-nofilter", "inpainting", "closest")
 ORIENTATIONS = ("fit", "none")
@@ -59,6 +65,36 @@ def bone_angles(P: np.ndarray, T: np.ndarray, parents: np.ndarray) -> np.ndarray
         if na > 1e-9 and nb > 1e-9:
             out.append(np.degrees(np.arccos(np.clip(a @ b / (na * nb), -1, 1))))
     return np.asarray(out)
+
+
+def mocap_motion(skeleton, path: str | Path, *, fps: float = 30.0):
+    """A BVH clip of another skeleton played by `skeleton` (:func:`~workbench.stages.retarget.adapt_motion`),
+    every ``round(clip fps / fps)``-th frame.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        The source's.
+    path : str or Path
+        The BVH clip.
+    fps : float, keyword-only
+        Frames per second to keep (at most the clip's).
+
+    Returns
+    -------
+    Motion
+        For `skeleton`, named after the file.
+    """
+    from ..io.bvh import read_bvh
+    from ..stages.retarget import adapt_motion
+
+    path = Path(path)
+    if not fps > 0:
+        raise WorkbenchError(f"transfer benchmark: fps must be positive, got {fps}")
+    clip_skeleton, clip = read_bvh(path)
+    step = max(1, int(round(clip.fps / fps)))
+    clip = dataclasses.replace(clip.frames(slice(None, None, step)), frame_time=clip.frame_time * step, name=path.stem)
+    return adapt_motion(skeleton, clip_skeleton, clip)
 
 
 def _truth(pair, rig_name: str, shape: str, source_character, walk):
@@ -85,8 +121,12 @@ def _truth(pair, rig_name: str, shape: str, source_character, walk):
 
 def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours", "exact"),
              skin_methods=SKIN_METHODS, orientations=ORIENTATIONS, n_landmarks: int = 60, seed: int = 0,
-             cache=True, max_influences: int = 4) -> list[dict]:
-    """Every combination for one pair; one row each (see the module notes for the columns)."""
+             cache=True, max_influences: int = 4, mocap: str | Path | None = None) -> list[dict]:
+    """Every combination for one pair; one row each (see the module notes for the columns).
+
+    With `mocap` (a BVH clip, see :func:`mocap_motion`) the source plays that clip instead of the
+    generated walk; the rows' ``motion`` column names it.
+    """
     from ..assets import makehuman as mh
     from ..assets.motions import generate_motion
     from ..pipeline import Pipeline
@@ -97,7 +137,7 @@ def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours",
     from .correspondence import truth_landmarks
 
     source = mh.load_character(rig, shape=mh.Shape())
-    walk = generate_motion(source.skeleton, "walk")
+    walk = generate_motion(source.skeleton, "walk") if mocap is None else mocap_motion(source.skeleton, mocap)
     source = source.with_motion(walk)
     truth = _truth(pair, rig, shape, source, walk)
     T_w = limit_influences(truth["weights"], max_influences)
@@ -136,11 +176,14 @@ def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours",
                 ba = bone_angles(J, truth["joints"], source.skeleton.parents)
                 we = weight_errors(character.skin.weights, T_w)
                 P = pose_mesh(character)
-                de = np.linalg.norm(P - truth["poses"], axis=2)
+                D = P - truth["poses"]
+                de = np.linalg.norm(D, axis=2)
+                # without each frame's mean offset: the body's shape against the truth's, not where it walked to
+                dc = np.linalg.norm(D - D.mean(axis=1, keepdims=True), axis=2)
                 rows.append({
                     "pair": pair.name, "correspondence": corr, "skin": method, "orientation": mode,
                     "source_vertices": source.mesh.n_vertices, "target_vertices": pair.target.n_vertices,
-                    "joints": source.skeleton.n_joints, "frames": walk.n_frames,
+                    "joints": source.skeleton.n_joints, "motion": walk.name or "walk", "frames": walk.n_frames,
                     "joint_mean_cm": je.mean() * _UNITS_CM, "joint_median_cm": np.median(je) * _UNITS_CM,
                     "joint_max_cm": je.max() * _UNITS_CM, "joint_mean_%": 100 * je.mean() / height,
                     "joint_max_%": 100 * je.max() / height,
@@ -148,6 +191,7 @@ def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours",
                     "correction_mean_deg": float(res["orientation"].angles.mean()),
                     **we,
                     "deform_mean_cm": de.mean() * _UNITS_CM, "deform_max_cm": de.max() * _UNITS_CM,
+                    "deform_centred_mean_cm": dc.mean() * _UNITS_CM,
                     "deform_rest_mean_cm": de[0].mean() * _UNITS_CM if walk.n_frames else np.nan,
                     "seconds_correspondence": t_corr,
                     "seconds_joints": seconds.get("joints", 0.0), "seconds_orientation": seconds.get("orientation", 0.0),
@@ -159,7 +203,31 @@ def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours",
     return rows
 
 
-def _markdown(df: pd.DataFrame, summary: pd.DataFrame, machine: str) -> str:
+def _mocap_lines(mocap: pd.DataFrame | None, cols: list) -> list:
+    if mocap is None or not len(mocap):
+        return []
+    keys = ["correspondence", "skin", "orientation"]
+    walk = mocap.attrs.get("walk")
+    lines = [f"## Over a mocap clip ({mocap['motion'].iloc[0]}, {int(mocap['frames'].iloc[0])} frames at 30 fps)", "",
+             "The same pairs and truth, the source playing CMU's clip (hops, a crouch, a turn) on its rig by bone "
+             "directions (`workbench.stages.retarget.adapt_motion`), the thesis' skin. Medians over pairs; "
+             "the walk's medians beside them for the same combinations.", "",
+             markdown_table(mocap.groupby(keys, sort=False)[cols].median(), index=True), ""]
+    if walk is not None:
+        lines += ["Deformation over the motion, cm (medians over pairs; centred: without each frame's mean "
+                  "offset, i.e. the body's shape, not where it has travelled to):", "",
+                  "| correspondence | orientation | walk mean | walk max | walk centred | clip mean | clip max "
+                  "| clip centred |", "|---|---|---|---|---|---|---|---|"]
+        what = ["deform_mean_cm", "deform_max_cm", "deform_centred_mean_cm"]
+        clip = mocap.groupby(["correspondence", "orientation"], sort=False)[what].median()
+        for (corr, mode), r in clip.iterrows():
+            w = walk.get((corr, mode), (np.nan,) * 3)
+            lines.append(f"| {corr} | {mode} | " + " | ".join(f"{v:.3g}" for v in (*w, *r.to_numpy())) + " |")
+        lines.append("")
+    return lines
+
+
+def _markdown(df: pd.DataFrame, summary: pd.DataFrame, machine: str, mocap: pd.DataFrame | None = None) -> str:
     cols = ["joint_mean_cm", "joint_max_cm", "bone_angle_mean_deg", "correction_mean_deg", "weight_l1",
             "precision", "recall", "deform_mean_cm", "deform_max_cm", "seconds_skeleton_and_skin"]
     lines = ["# Transfer benchmark", "",
@@ -172,6 +240,7 @@ def _markdown(df: pd.DataFrame, summary: pd.DataFrame, machine: str) -> str:
              "the walk, skeleton + skin <= 2 s for 13380 -> ~5000 vertices.", "",
              "## Medians over pairs", "",
              markdown_table(summary, index=True), "",
+             *_mocap_lines(mocap, cols),
              "## Every pair", "",
              markdown_table(df, ["pair", "correspondence", "skin", "orientation"] + cols),
              ""]
@@ -188,8 +257,11 @@ def _machine() -> str:
 def run_benchmark(*, out: str | Path = "reports", shapes=None, remeshes=("decimate", "topology"),
                   correspondences=("ours", "exact"), skin_methods=SKIN_METHODS, orientations=ORIENTATIONS,
                   rig: str = "default", n_landmarks: int = 60, seed: int = 0, cache=True,
-                  progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
+                  progress: bool = True, mocap: str | Path | None = "auto") -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run the benchmark and write ``transfer.csv`` and ``transfer.md`` into `out`.
+
+    `mocap`: a BVH clip the pairs are also measured over (``transfer_mocap.csv``, the thesis' skin,
+    both orientations); ``"auto"``: CMU 01_01 from the shared test data when it is there; None: none.
 
     Returns
     -------
@@ -212,10 +284,29 @@ def run_benchmark(*, out: str | Path = "reports", shapes=None, remeshes=("decima
     cols = ["joint_mean_cm", "joint_max_cm", "bone_angle_mean_deg", "correction_mean_deg", "weight_l1",
             "precision", "recall", "deform_mean_cm", "deform_max_cm", "seconds_skeleton_and_skin"]
     summary = df.groupby(keys, sort=False)[cols].median()
+    if mocap == "auto":
+        from .characters import default_testdata
+        mocap = default_testdata() / "cmu_01_01.bvh"
+        mocap = mocap if mocap.is_file() else None
+    clip = None
+    if mocap is not None:
+        clip_rows = []
+        for k, (shape, remesh) in enumerate(tqdm(jobs, desc="transfer benchmark (mocap)", disable=not progress)):
+            pair = correspondence_pair(shape, remesh=remesh, move=False, seed=seed + k)
+            clip_rows += run_pair(pair, shape, rig=rig, correspondences=correspondences, skin_methods=("thesis",),
+                                  orientations=orientations, n_landmarks=n_landmarks, seed=seed, cache=cache,
+                                  mocap=mocap)
+        clip = pd.DataFrame(clip_rows)
+        clip.attrs["walk"] = {k: tuple(v) for k, v in df[df.skin == "thesis"].groupby(
+            ["correspondence", "orientation"], sort=False)[["deform_mean_cm", "deform_max_cm",
+                                                            "deform_centred_mean_cm"]].median().iterrows()}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_write(out / "transfer.csv") as fh:
         df.to_csv(fh, index=False)
+    if clip is not None:
+        with atomic_write(out / "transfer_mocap.csv") as fh:
+            clip.to_csv(fh, index=False)
     with atomic_write(out / "transfer.md") as fh:
-        fh.write(_markdown(df, summary, _machine()))
+        fh.write(_markdown(df, summary, _machine(), clip))
     return df, summary
