@@ -121,11 +121,11 @@ def _truth(pair, rig_name: str, shape: str, source_character, walk):
 
 def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours", "exact"),
              skin_methods=SKIN_METHODS, orientations=ORIENTATIONS, n_landmarks: int = 60, seed: int = 0,
-             cache=True, max_influences: int = 4, mocap: str | Path | None = None) -> list[dict]:
+             cache=True, max_influences: int = 4, motion=None) -> list[dict]:
     """Every combination for one pair; one row each (see the module notes for the columns).
 
-    With `mocap` (a BVH clip, see :func:`mocap_motion`) the source plays that clip instead of the
-    generated walk; the rows' ``motion`` column names it.
+    `motion`: what the source plays (a Motion of its rig's skeleton on MakeHuman's default character,
+    e.g. :func:`mocap_motion`); the generated walk by default. The rows' ``motion`` column names it.
     """
     from ..assets import makehuman as mh
     from ..assets.motions import generate_motion
@@ -137,7 +137,7 @@ def run_pair(pair, shape: str, *, rig: str = "default", correspondences=("ours",
     from .correspondence import truth_landmarks
 
     source = mh.load_character(rig, shape=mh.Shape())
-    walk = generate_motion(source.skeleton, "walk") if mocap is None else mocap_motion(source.skeleton, mocap)
+    walk = generate_motion(source.skeleton, "walk") if motion is None else motion
     source = source.with_motion(walk)
     truth = _truth(pair, rig, shape, source, walk)
     T_w = limit_influences(truth["weights"], max_influences)
@@ -290,12 +290,14 @@ def run_benchmark(*, out: str | Path = "reports", shapes=None, remeshes=("decima
         mocap = mocap if mocap.is_file() else None
     clip = None
     if mocap is not None:
+        from ..assets import makehuman as mh
+        clip_motion = mocap_motion(mh.load_character(rig, shape=mh.Shape()).skeleton, mocap)
         clip_rows = []
         for k, (shape, remesh) in enumerate(tqdm(jobs, desc="transfer benchmark (mocap)", disable=not progress)):
             pair = correspondence_pair(shape, remesh=remesh, move=False, seed=seed + k)
             clip_rows += run_pair(pair, shape, rig=rig, correspondences=correspondences, skin_methods=("thesis",),
                                   orientations=orientations, n_landmarks=n_landmarks, seed=seed, cache=cache,
-                                  mocap=mocap)
+                                  motion=clip_motion)
         clip = pd.DataFrame(clip_rows)
         clip.attrs["walk"] = {k: tuple(v) for k, v in df[df.skin == "thesis"].groupby(
             ["correspondence", "orientation"], sort=False)[["deform_mean_cm", "deform_max_cm",
