@@ -169,9 +169,3 @@ def test_transfer_command_plays_a_cmu_mocap_clip(demo_out, tmp_path, capsys, cap
     code = main(args + ["--motion-names", "LeftHandFinger1", "--overwrite"])
     assert code == 2 and "SOURCE_JOINT=MOTION_JOINT" in capsys.readouterr().err
 
-
-def test_cli_docstring_examples():
-    import doctest
-    from workbench import cli
-    result = doctest.testmod(cli)
-    assert result.attempted > 0 and result.failed == 0

@@ -896,9 +896,9 @@ def run_batch_args(args) -> tuple:
             raise WorkbenchError("batch: give --source and --targets (or --makehuman-variants N)")
         if not args.auto_landmarks and not args.landmarks_dir:
             raise WorkbenchError("batch: give --auto-landmarks or --landmarks-dir DIR")
-        from .cli import joint_pairs
+        from .stages.retarget import parse_names_map
         source = SourceSpec(args.source, skeleton=args.skeleton, motion=args.motion,
-                            motion_names=joint_pairs(args.motion_names))
+                            motion_names=parse_names_map(args.motion_names))
         targets = args.targets[0] if len(args.targets) == 1 and Path(args.targets[0]).is_dir() else args.targets
         landmarks = "auto" if args.auto_landmarks else args.landmarks_dir
     t0 = time.perf_counter()

@@ -149,28 +149,9 @@ _CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment"
                 "final model")
 
 
-def joint_pairs(text: str | None) -> dict | None:
-    """``--motion-names``: ``"a=b,c=d"`` as ``{"a": "b", "c": "d"}`` (None for None).
-
-    Examples
-    --------
-    >>> joint_pairs("LeftHandFinger1=LFingers, RightHandFinger1=RFingers")
-    {'LeftHandFinger1': 'LFingers', 'RightHandFinger1': 'RFingers'}
-    """
-    if text is None:
-        return None
-    pairs = {}
-    for item in text.split(","):
-        name, sep, other = item.partition("=")
-        if not sep or not name.strip() or not other.strip():
-            raise WorkbenchError(f"--motion-names: expected SOURCE_JOINT=MOTION_JOINT pairs separated by commas, "
-                                 f"got {item!r}")
-        pairs[name.strip()] = other.strip()
-    return pairs
-
-
 def _cmd_transfer(args) -> int:
     from .io import load_mesh, load_source
+    from .stages.retarget import parse_names_map
     from .transfer import transfer
 
     inputs = [p for p in (args.source, args.skeleton, args.motion, args.target, args.landmarks) if p]
@@ -178,7 +159,7 @@ def _cmd_transfer(args) -> int:
         if not Path(p).is_file():
             raise WorkbenchError("no such file", path=p)
     source = load_source(args.source, skeleton=args.skeleton, motion=args.motion,
-                         motion_names=joint_pairs(args.motion_names))
+                         motion_names=parse_names_map(args.motion_names))
     target = load_mesh(args.target)
     if not target.name:
         import dataclasses

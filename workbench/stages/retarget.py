@@ -41,7 +41,7 @@ from ..skinning import joint_positions, rest_world_transforms
 logger = logging.getLogger(__name__)
 
 __all__ = ["leg_length", "root_scale", "heading_of", "heading_rotation", "retarget_motion", "match_joints",
-           "adapt_motion"]
+           "parse_names_map", "adapt_motion"]
 
 
 def leg_length(skeleton: Skeleton) -> float:
@@ -264,6 +264,26 @@ def match_joints(names, motion_names, *, names_map: dict | None = None) -> np.nd
                 out[js[0]] = i
                 taken.add(i)
     return out
+
+
+def parse_names_map(text: str | None) -> dict | None:
+    """A `names_map` written ``"a=b,c=d"`` (``--motion-names``) as ``{"a": "b", "c": "d"}`` (None for None).
+
+    Examples
+    --------
+    >>> parse_names_map("LeftHandFinger1=LFingers, RightHandFinger1=RFingers")
+    {'LeftHandFinger1': 'LFingers', 'RightHandFinger1': 'RFingers'}
+    """
+    if text is None:
+        return None
+    pairs = {}
+    for item in text.split(","):
+        name, sep, other = item.partition("=")
+        if not sep or not name.strip() or not other.strip():
+            raise WorkbenchError(f"motion joint names: expected SOURCE_JOINT=MOTION_JOINT pairs separated by commas, "
+                                 f"got {item!r}")
+        pairs[name.strip()] = other.strip()
+    return pairs
 
 
 def _rotation_between(U: np.ndarray, V: np.ndarray) -> np.ndarray:
