@@ -4,6 +4,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from workbench import WorkbenchError
@@ -458,3 +460,27 @@ def test_a_floor_root_stays_and_the_joint_below_it_carries_the_path(humanoid, cl
     two_children = Skeleton(["Root", "a", "b"], [-1, 0, 0], [[0, 0, 0], [0, 1.0, 0], [0, 2.0, 0]])
     with pytest.raises(WorkbenchError, match="no joint named 'Root' \\(the root\\)"):
         adapt_motion(two_children, clip_skel, clip_motion, names_map={"a": "mixamorig:root", "b": "mixamorig:spine05"})
+
+
+# ------------------------------------------------------------ --motion-names, as a parser
+_JOINT = st.text(st.characters(blacklist_characters="=,", blacklist_categories=("Cs",)), min_size=1, max_size=12) \
+    .map(str.strip).filter(bool)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(_JOINT, _JOINT, min_size=1, max_size=6))
+def test_names_map_text_round_trips(pairs):
+    from workbench.stages.retarget import parse_names_map
+    assert parse_names_map(",".join(f"{k}={v}" for k, v in pairs.items())) == pairs
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(max_size=40))
+def test_any_names_map_text_parses_or_is_a_workbench_error(text):
+    from workbench.stages.retarget import parse_names_map
+    try:
+        out = parse_names_map(text)
+    except WorkbenchError as exc:
+        assert "SOURCE_JOINT=MOTION_JOINT" in str(exc)
+    else:
+        assert all(k and v and k == k.strip() and v == v.strip() for k, v in out.items())
