@@ -63,16 +63,13 @@ def save_character(character: Character, outdir: str | os.PathLike, *, stem: str
     return paths
 
 
-def _name_key(name: str) -> str:
-    import re
-    return re.sub(r"[^0-9A-Za-z.\-]", "_", name)
-
-
 def _match_names(wanted, available) -> list:
     """Index in `available` of every name of `wanted` (exact, else Collada-sanitised); None if absent."""
+    from ..stages.retarget import sanitized_name
+
     exact = {n: i for i, n in enumerate(available)}
-    loose = {_name_key(n): i for i, n in enumerate(available)}
-    return [exact.get(n, loose.get(_name_key(n))) for n in wanted]
+    loose = {sanitized_name(n): i for i, n in enumerate(available)}
+    return [exact.get(n, loose.get(sanitized_name(n))) for n in wanted]
 
 
 def _rests_alike(c: Character, sk_m, idx) -> bool:

@@ -202,16 +202,18 @@ def retarget_motion(source: Skeleton, motion: Motion, target: Skeleton, *, frame
 
 
 # ------------------------------------------------------------------ a motion of another skeleton
-def _name_keys(name: str) -> tuple[str, str, str]:
-    """Looser and looser keys of a joint name: Collada's sanitising (every character other than letters,
-    digits, ``.`` and ``-`` as ``_``); that without a ``prefix:`` (Mixamo's ``mixamorig:``); that in lower case."""
+def sanitized_name(name: str) -> str:
+    """A joint name as Collada writes it: every character other than letters, digits, ``.`` and ``-`` as ``_``."""
     import re
 
-    def clean(n):
-        return re.sub(r"[^0-9A-Za-z.\-]", "_", n)
+    return re.sub(r"[^0-9A-Za-z.\-]", "_", name)
 
-    bare = clean(name.split(":", 1)[-1])
-    return clean(name), bare, bare.lower()
+
+def _name_keys(name: str) -> tuple[str, str, str]:
+    """Looser and looser keys of a joint name: :func:`sanitized_name`; that without a ``prefix:`` (Mixamo's
+    ``mixamorig:``); that in lower case."""
+    bare = sanitized_name(name.split(":", 1)[-1])
+    return sanitized_name(name), bare, bare.lower()
 
 
 def match_joints(names, motion_names, *, names_map: dict | None = None) -> np.ndarray:
@@ -433,16 +435,13 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     size = max(float(np.ptp(Ps, axis=0).max()), 1e-12)
     size_m = max(float(np.ptp(Pm, axis=0).max()), 1e-12)
     H = heading_rotation(Ps[have], Pm[match[have]], up=up)
-    A = np.empty((J, 3, 3))
-    for j in range(J):
-        if not have[j] or anc[j] < 0:                 # unmatched (not used), or a top joint: its own rest, turned
-            A[j] = H if anc[j] < 0 else A[anc[j]]
-            continue
+    A = np.tile(H, (J, 1, 1))                        # a top joint: its own rest, turned (unmatched: never read)
+    for j in np.flatnonzero(have & (anc >= 0)):      # parents first, so A[anc[j]] is set
         kids = np.flatnonzero(have & (anc == j))
         U, V = Ps[kids] - Ps[j], Pm[match[kids]] - Pm[match[j]]
         ok = (np.linalg.norm(U, axis=1) > 1e-6 * size) & (np.linalg.norm(V, axis=1) > 1e-6 * size_m)
         if not ok.any():
-            A[j] = A[anc[j]] if anc[j] >= 0 else H
+            A[j] = A[anc[j]]
             continue
         U = U[ok] / np.linalg.norm(U[ok], axis=1, keepdims=True)
         V = V[ok] / np.linalg.norm(V[ok], axis=1, keepdims=True)
