@@ -189,7 +189,7 @@ def run_tasks(fn: Callable, items: Sequence, *, labels: Sequence[str] | None = N
 _MESH_SUFFIXES = (".obj", ".dae")
 _SUMMARY_FILES = ("summary.csv", "summary.md")
 #: the stages of TransferResult.timings, in order, as summary columns ``seconds_<stage>``
-STAGES = ("landmarks", "alignment", "fairing", "fitting", "final_model", "joints", "orientation", "motion",
+STAGES = ("landmarks", "alignment", "posing", "fairing", "fitting", "final_model", "joints", "orientation", "motion",
           "skin", "assemble")
 
 

@@ -145,7 +145,7 @@ def _cmd_demo(args) -> int:
     return 0
 
 
-_CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment", "fairing", "fitting",
+_CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment", "posing", "fairing", "fitting",
                 "final model")
 
 
@@ -201,10 +201,11 @@ def _cmd_experiments(args) -> int:
 
     df = bench.run_benchmark(out=args.out, methods=tuple(args.methods), landmark_modes=tuple(args.landmarks),
                              shapes=tuple(args.shapes) if args.shapes else None, remeshes=tuple(args.remesh),
-                             n_landmarks=args.n_landmarks, seed=args.seed)
+                             n_landmarks=args.n_landmarks, seed=args.seed, poses=tuple(args.poses))
     cols = ["pair", "landmarks", "method", "seconds", "mean_%", "p95_%", "max_%"]
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
-    print(f"wrote {args.out}/correspondence.csv, correspondence.md, correspondence_cumulative.png")
+    posed = ", correspondence_posed.csv" if args.poses else ""
+    print(f"wrote {args.out}/correspondence.csv{posed}, correspondence.md, correspondence_cumulative.png")
     return 0
 
 
@@ -305,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     corr.add_argument("--landmarks", nargs="+", default=["truth", "auto"], choices=["truth", "auto"])
     corr.add_argument("--shapes", nargs="+", default=None, help="target shapes (default: the benchmark's three)")
     corr.add_argument("--remesh", nargs="+", default=["decimate", "topology"], choices=["decimate", "topology", "none"])
+    corr.add_argument("--poses", nargs="*", default=["tpose"], choices=["tpose"],
+                      help="also targets in these poses (default: tpose; none with a bare --poses)")
     corr.add_argument("--n-landmarks", type=int, default=60)
     corr.add_argument("--seed", type=int, default=0)
     corr.set_defaults(func=_cmd_experiments)

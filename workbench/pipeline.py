@@ -1,4 +1,4 @@
-"""The geometric correspondence pipeline: landmarks -> alignment -> fairing -> fitting -> final model.
+"""The geometric correspondence pipeline: landmarks -> alignment -> posing -> fairing -> fitting -> final model.
 
 Each stage is cached on disk (see :mod:`workbench.stages.base`), so a
 notebook re-running the pipeline recomputes only what a changed parameter
@@ -23,10 +23,11 @@ from .stages.base import Stage
 from .stages.correspondence import FinalModel, FinalModelParams, FinalModelResult
 from .stages.fairing import Fairing, FairingParams, FairingResult
 from .stages.fitting import Fitting, FittingParams, FittingResult
+from .stages.posing import Posing, PosingParams, PosingResult
 from .stages.refinement import Refinement, RefinementParams
 
 __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams",
-           "AUTO_LANDMARK_MU3"]
+           "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "automatic_params"]
 
 #: The fitting's landmark weight for automatic landmarks (when ``mu3`` is not given).
 #: They are good to about 0.7 % of the height (median, benchmark pairs), so they place
@@ -34,6 +35,22 @@ __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "A
 #: mu3 = 10 / 1 / 0.1 / 0.01 gave 0.44 / 0.41 / 0.29 / 0.19 % mean error (child),
 #: 0.37 / 0.34 / 0.27 / 0.29 (short thin woman), 0.34 / 0.29 / 0.24 / 0.25 (tall heavy man).
 AUTO_LANDMARK_MU3 = 0.1
+
+#: The posing's threshold for automatic landmarks (when no posing parameter is given): each
+#: fit poses the source only when an aligned landmark is farther from its target than this
+#: fraction of the target's bounding-box diagonal. On the benchmark's same-pose pairs the largest
+#: residual is 2.3-3.9 % of the diagonal, on T-posed targets 11-17 %; below it, posing by
+#: estimated landmarks built their errors into the fit's start (short thin woman 0.193 -> 0.209 %).
+AUTO_POSE_THRESHOLD = 0.06
+
+
+def automatic_params() -> dict:
+    """What ``correspond(.., "auto")`` sets for landmarks it found, to pass with pairs found beforehand.
+
+    >>> sorted(automatic_params())
+    ['mu3', 'pose_threshold', 'refine_passes']
+    """
+    return {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1, "pose_threshold": AUTO_POSE_THRESHOLD}
 
 
 @dataclass(frozen=True)
@@ -71,10 +88,11 @@ class CorrespondenceResult:
     ----------
     new_source : Mesh
         Source topology, target shape.
-    aligned, faired_source, faired_target, fitted : Mesh
+    aligned, posed, faired_source, faired_target, fitted : Mesh
+        ``posed``: the aligned source bent into the target's pose (:mod:`workbench.stages.posing`).
     landmarks : Landmarks
         The pairs given or found.
-    alignment, fairing, fitting, final : stage results (with their histories)
+    alignment, posing, fairing, fitting, final : stage results (with their histories)
         Of the last fit.
     timings : pandas.DataFrame
         One row per stage: ``seconds`` (this call: a cache hit is fast), ``cached``,
@@ -99,9 +117,11 @@ class CorrespondenceResult:
     timings: pd.DataFrame = field(repr=False)
     refined_landmarks: Landmarks | None = None
     first_fit: Mesh | None = None
+    posed: Mesh | None = None
+    posing: PosingResult | None = None
 
 
-_STAGE_PARAMS = {"alignment": AlignmentParams, "fairing": FairingParams, "fitting": FittingParams,
+_STAGE_PARAMS = {"alignment": AlignmentParams, "posing": PosingParams, "fairing": FairingParams, "fitting": FittingParams,
                  "final": FinalModelParams,
                  "landmarks": AutoLandmarksParams, "refinement": RefinementParams}
 
@@ -134,6 +154,10 @@ class Pipeline:
         self.cache = cache
         self.landmark_stage = AutoLandmarks(AutoLandmarksParams(**routed["landmarks"]), cache=cache)
         self.alignment = Alignment(AlignmentParams(**routed["alignment"]), cache=cache)
+        self.posing = Posing(PosingParams(**routed["posing"]), cache=cache)
+        # estimated landmarks pose the fits' start only where the pose clearly differs
+        self.posing_auto = self.posing if routed["posing"] else Posing(
+            dataclasses.replace(self.posing.params, pose_threshold=AUTO_POSE_THRESHOLD), cache=cache)
         self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
         self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
         # automatic landmarks are estimates: the fit trusts them less unless told otherwise
@@ -179,34 +203,39 @@ class Pipeline:
         lm, row = self._landmarks(landmarks, source, target)
         rows.append(row)
         automatic = isinstance(landmarks, str) and landmarks == "auto"
-        fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "")
+        posing = self.posing_auto if automatic else self.posing
+        fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing)
         first, refined = None, None
         for k in range(self.refinement.params.passes(automatic)):
             first = fit["final"].new_source if first is None else first
             ref, row = self._timed(self.refinement, "landmarks (refined)", lm, source, fit["final"].new_source, target)
             rows.append(row)
             refined = ref.landmarks
-            fit = self._fit(source, target, refined, self.fitting_refined, rows, " (refit)")
+            fit = self._fit(source, target, refined, self.fitting_refined, rows, " (refit)", posing)
         timings = _timings(rows)
         timings["source_vertices"] = source.n_vertices
         timings["target_vertices"] = target.n_vertices
-        al, fa, fi, fm = fit["alignment"], fit["fairing"], fit["fitting"], fit["final"]
+        al, po, fa, fi, fm = fit["alignment"], fit["posing"], fit["fairing"], fit["fitting"], fit["final"]
         return CorrespondenceResult(new_source=fm.new_source, aligned=al.aligned, faired_source=fa.faired_source,
                                     faired_target=fa.faired_target, fitted=fi.fitted, landmarks=lm,
                                     alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings,
-                                    refined_landmarks=refined, first_fit=first)
+                                    refined_landmarks=refined, first_fit=first, posed=po.posed, posing=po)
 
-    def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str) -> dict:
-        """Alignment, fairing, fitting and final model with these landmarks; appends the timing rows."""
+    def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str,
+             posing: Posing | None = None) -> dict:
+        """Alignment, posing, fairing, fitting and final model with these landmarks; appends the timing rows."""
         al, row = self._timed(self.alignment, "alignment" + label, source, target, lm)
         rows.append(row)
-        fa, row = self._timed(self.fairing, "fairing" + label, al.aligned, target, lm)
+        po, row = self._timed(posing or self.posing, "posing" + label, al.aligned, target, lm)
+        rows.append(row)
+        # the fit starts from the posed source; its rest frames stay the aligned source's
+        fa, row = self._timed(self.fairing, "fairing" + label, po.posed, target, lm)
         rows.append(row)
         fi, row = self._timed(fitting, "fitting" + label, fa.faired_source, fa.faired_target, lm, al.aligned)
         rows.append(row)
         fm, row = self._timed(self.final, "final model" + label, fi.fitted, fa.faired_target, target)
         rows.append(row)
-        return {"alignment": al, "fairing": fa, "fitting": fi, "final": fm}
+        return {"alignment": al, "posing": po, "fairing": fa, "fitting": fi, "final": fm}
 
 
 def _timings(rows: list) -> pd.DataFrame:

@@ -217,7 +217,7 @@ def run_character(character: Character, thirdparty: ThirdParty, source: Characte
     `reverse`, from the character onto MakeHuman's body); one table row per method."""
     from ..geometry.closest import ClosestPointQuery
     from ..geometry.operators import face_areas, vertex_areas
-    from ..pipeline import AUTO_LANDMARK_MU3, correspond
+    from ..pipeline import automatic_params, correspond
     from ..stages.alignment import Alignment
     from ..stages.landmarks import auto_landmarks
     from .correspondence import peer_correspondence
@@ -236,8 +236,8 @@ def run_character(character: Character, thirdparty: ThirdParty, source: Characte
             "target_vertices": target.n_vertices, "landmarks": "auto"}
     t0 = time.perf_counter()
     lm = auto_landmarks(src.mesh, target, n=n_landmarks, seed=seed)
-    # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs
-    res = correspond(src.mesh, target, lm, cache=cache, mu3=AUTO_LANDMARK_MU3, refine_passes=1)
+    # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs, posed where the pose differs
+    res = correspond(src.mesh, target, lm, cache=cache, **automatic_params())
     seconds = time.perf_counter() - t0
     aligned = Alignment(cache=False).run(src.mesh, target, lm).aligned       # the peers' start, raw landmarks
 

@@ -15,6 +15,12 @@ vertices by farthest-point sampling with their true target positions;
   the same alignment with the same landmarks (scaled so the target is 1.75
   units tall, where their default thresholds make sense).
 
+A second table (``correspondence_posed.csv`` and a section of the Markdown)
+runs the same on targets in a T-pose (:func:`~workbench.experiments.datasets.posed_variant`:
+the arms raised 50 deg out of MakeHuman's A-pose, decimated), where the source's
+pose is not the target's: ``workbench``, ``workbench_unposed`` (the same without
+the posing stage, ``pose="none"``), ``closest`` and ``nricp_sumner``.
+
 Errors are distances of every source vertex's new position to its true
 position on the target, in % of the target's height; ``heldout`` is the mean
 error at landmarks left out of the fit; ``flipped`` counts triangles whose
@@ -37,9 +43,11 @@ from ..metrics import correspondence_errors, cumulative_curve, flipped_triangles
 from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
 
-__all__ = ["truth_landmarks", "peer_correspondence", "run_pair", "run_benchmark", "METHODS"]
+__all__ = ["truth_landmarks", "peer_correspondence", "run_pair", "run_benchmark", "METHODS", "POSED_METHODS"]
 
 METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
+#: the methods of the posed-target table (``workbench_unposed``: our pipeline with ``pose="none"``)
+POSED_METHODS = ("workbench", "workbench_unposed", "closest", "nricp_sumner")
 THRESHOLDS = np.linspace(0.0, 5.0, 101)
 
 
@@ -103,7 +111,7 @@ def peer_correspondence(method: str, target: Mesh, height: float, lm: Landmarks,
 def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_landmarks: int = 60,
              held_every: int = 6, seed: int = 0, cache: bool = False) -> tuple[list, dict]:
     """Run every method on one pair; returns table rows and the per-vertex errors per method."""
-    from ..pipeline import AUTO_LANDMARK_MU3, correspond, stage_seconds
+    from ..pipeline import automatic_params, correspond, stage_seconds
     from ..stages.alignment import Alignment
 
     n_total = int(round(n_landmarks * held_every / (held_every - 1)))
@@ -127,9 +135,12 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
         tracemalloc.start()
         t1 = time.perf_counter()
         per_stage = {}
-        if method == "workbench":
-            # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs
-            weight = {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1} if landmarks == "auto" else {}
+        if method in ("workbench", "workbench_unposed"):
+            # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs,
+            # each posed only where the pose differs clearly
+            weight = automatic_params() if landmarks == "auto" else {}
+            if method == "workbench_unposed":
+                weight["pose"] = "none"
             res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
             X = res.new_source.V
             per_stage = {f"s_{k.split(' ')[0]}": v for k, v in stage_seconds(res.timings).items()}
@@ -159,33 +170,62 @@ def _markdown(df: pd.DataFrame) -> str:
     return markdown_table(df, cols)
 
 
+def _medians(df: pd.DataFrame) -> pd.DataFrame:
+    return df.groupby(["landmarks", "method"])[["seconds", "mean_%", "p95_%", "max_%"]].median().reset_index()
+
+
 def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_modes=("truth", "auto"),
                   shapes=None, remeshes=("decimate", "topology"), n_landmarks: int = 60, seed: int = 0,
-                  progress: bool = True) -> pd.DataFrame:
-    """Run the benchmark and write ``correspondence.{csv,md}`` and the cumulative-error plot into `out`."""
+                  poses=("tpose",), posed_methods=POSED_METHODS, progress: bool = True) -> pd.DataFrame:
+    """Run the benchmark and write ``correspondence.{csv,md}`` and the cumulative-error plot into `out`.
+
+    `poses` (default ``("tpose",)``; empty for none) adds the posed-target table
+    ``correspondence_posed.csv``: every shape, decimated, in each pose, with `posed_methods`.
+    Returns the main table.
+    """
     from tqdm import tqdm
 
+    from .datasets import POSES, correspondence_pair
+
+    for pose in poses:
+        if pose not in POSES or pose == "rest":
+            raise WorkbenchError(f"correspondence benchmark: poses must be among {POSES[1:]}, got {pose!r}")
     kw = {} if shapes is None else {"shapes": shapes}
     pairs = correspondence_pairs(remeshes=remeshes, seed=seed, **kw)
-    rows, curves = [], {}
-    jobs = [(p, m) for p in pairs for m in landmark_modes]
-    for pair, mode in tqdm(jobs, desc="correspondence benchmark", disable=not progress):
-        r, c = run_pair(pair, mode, methods, n_landmarks=n_landmarks, seed=seed)
-        rows += r
-        curves[(pair.name, mode)] = c
+    posed_pairs = [correspondence_pair(p.name.split("/")[0], remesh="decimate", seed=seed + k, pose=pose)
+                   for pose in poses for k, p in enumerate(q for q in pairs if "/decimate" in q.name)]
+    rows, posed_rows, curves = [], [], {}
+    jobs = [(p, m, methods, rows) for p in pairs for m in landmark_modes]
+    jobs += [(p, m, posed_methods, posed_rows) for p in posed_pairs for m in landmark_modes]
+    for pair, mode, which, into in tqdm(jobs, desc="correspondence benchmark", disable=not progress):
+        r, c = run_pair(pair, mode, which, n_landmarks=n_landmarks, seed=seed)
+        into += r
+        if into is rows:
+            curves[(pair.name, mode)] = c
     df = pd.DataFrame(rows)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_write(out / "correspondence.csv") as fh:
         df.to_csv(fh, index=False)
-    summary = df.groupby(["landmarks", "method"])[["seconds", "mean_%", "p95_%", "max_%"]].median().reset_index()
+    posed = pd.DataFrame(posed_rows)
+    if len(posed):
+        with atomic_write(out / "correspondence_posed.csv") as fh:
+            posed.to_csv(fh, index=False)
     with atomic_write(out / "correspondence.md") as fh:
         fh.write("# Correspondence benchmark\n\nMakeHuman default body (13380 vertices) -> shape variants, "
                  "remeshed and moved; errors in % of the target's height against the true positions.\n"
                  "Command: `workbench experiments correspondence`.\n\n## Every run\n\n")
         fh.write(_markdown(df))
         fh.write("\n## Medians over pairs\n\n")
-        fh.write(_markdown(summary))
+        fh.write(_markdown(_medians(df)))
+        if len(posed):
+            fh.write("\n## Targets in another pose\n\nThe source rests in MakeHuman's A-pose; each target is "
+                     "the variant in a T-pose (upper arms raised to horizontal by its own rig's skin), "
+                     "decimated to 40 % and moved. `workbench_unposed` is our pipeline without the posing "
+                     "stage (`pose=\"none\"`). Also in `correspondence_posed.csv`.\n\n")
+            fh.write(_markdown(posed))
+            fh.write("\n### Medians over pairs\n\n")
+            fh.write(_markdown(_medians(posed)))
     _plot_curves(curves, out / "correspondence_cumulative.png")
     return df
 

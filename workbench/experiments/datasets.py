@@ -18,8 +18,8 @@ from scipy.spatial.transform import Rotation
 from ..errors import WorkbenchError
 from ..model import Mesh
 
-__all__ = ["CorrespondencePair", "TARGET_SHAPES", "correspondence_pair", "correspondence_pairs",
-           "decimate", "carry_topology"]
+__all__ = ["CorrespondencePair", "TARGET_SHAPES", "POSES", "correspondence_pair", "correspondence_pairs",
+           "decimate", "carry_topology", "posed_variant"]
 
 #: the benchmark's target shapes (MakeHuman macro parameters)
 TARGET_SHAPES = {
@@ -54,6 +54,53 @@ class CorrespondencePair:
     truth: np.ndarray
     height: float
     target_true_source_vertex: np.ndarray | None = None
+
+
+#: target poses: MakeHuman's rest (an A-pose, upper arms about 50 deg below horizontal) or a T-pose
+POSES = ("rest", "tpose")
+
+
+def posed_variant(shape, pose: str = "tpose") -> Mesh:
+    """A shape variant's body in another pose, by its own rig's skin (MakeHuman ``default``).
+
+    Parameters
+    ----------
+    shape : Shape or str
+        The variant (a ``Shape.parse`` string or preset name).
+    pose : {"rest", "tpose"}
+        ``tpose``: both upper arms raised about the body's front axis until the
+        shoulder -> elbow bone is horizontal (50 deg on MakeHuman's default body),
+        the rest of each arm following; linear blend skinning with the artists' weights.
+
+    Returns
+    -------
+    Mesh
+        13380 vertices, the base topology: vertex ``i`` is the variant's vertex ``i`` posed,
+        so the truth stays known.
+    """
+    from ..assets import makehuman as mh
+    from ..assets.motions import _Pose, body_axes, find_roles
+    from ..model import Motion
+    from ..skinning import pose_mesh, rest_world_transforms
+
+    if pose not in POSES:
+        raise WorkbenchError(f"posed_variant: pose must be one of {POSES}, got {pose!r}")
+    ch = mh.load_character("default", shape=shape)
+    if pose == "rest":
+        return ch.mesh
+    sk = ch.skeleton
+    roles = find_roles(sk)
+    _, up, forward = body_axes(sk, roles)
+    P = rest_world_transforms(sk)[:, :3, 3]
+    moves = _Pose(sk, 1)
+    for side, sign in (("L", 1.0), ("R", -1.0)):
+        shoulder, elbow = roles[f"upper_arm.{side}"], roles[f"lower_arm.{side}"]
+        d = P[elbow] - P[shoulder]
+        below = np.degrees(np.arcsin(-(d @ up) / np.linalg.norm(d)))       # angle below horizontal
+        moves.rotate(shoulder, forward, np.array([sign * below]))
+    T = np.broadcast_to(sk.offsets, (1, sk.n_joints, 3)).copy()
+    posed = dataclasses.replace(ch, motion=Motion(1.0, moves.R, T, name=pose))
+    return ch.mesh.with_vertices(pose_mesh(posed)[0])
 
 
 def decimate(mesh: Mesh, fraction: float) -> tuple[Mesh, np.ndarray]:
@@ -100,7 +147,8 @@ def _move(V: np.ndarray, seed: int) -> tuple[float, np.ndarray, np.ndarray]:
 
 
 def correspondence_pair(shape: str, *, remesh: str = "decimate", fraction: float = 0.4,
-                        topology: str = "notoes", move: bool = True, seed: int = 0) -> CorrespondencePair:
+                        topology: str = "notoes", move: bool = True, seed: int = 0,
+                        pose: str = "rest") -> CorrespondencePair:
     """One benchmark pair: MakeHuman's default body -> a remeshed, moved shape variant.
 
     Parameters
@@ -114,12 +162,16 @@ def correspondence_pair(shape: str, *, remesh: str = "decimate", fraction: float
     move : bool
         Apply a random similarity (rotation about up of +-60 deg, tilt +-10 deg,
         scale 0.8-1.25, a translation) to the target and the truth.
+    pose : {"rest", "tpose"}
+        The target's pose (:func:`posed_variant`); the source stays at rest.
     """
     from ..assets import makehuman as mh
 
     spec = TARGET_SHAPES.get(shape, shape)
     source = mh.load_body_mesh(mh.Shape())
     variant = mh.load_body_mesh(mh.Shape.parse(spec))
+    if pose != "rest":
+        variant = variant.with_vertices(posed_variant(mh.Shape.parse(spec), pose).V)
     truth = np.array(variant.V)
     came_from = None
     if remesh == "decimate":
@@ -130,13 +182,14 @@ def correspondence_pair(shape: str, *, remesh: str = "decimate", fraction: float
         target, came_from = variant, np.arange(variant.n_vertices)
     else:
         raise WorkbenchError(f"correspondence_pair: remesh must be decimate, topology or none, got {remesh!r}")
-    height = float(np.ptp(target.V[:, 1]))
+    height = float(np.ptp(target.V[:, 1]))         # raised arms do not change it
     if move:
         s, R, t = _move(target.V, seed)
         target = target.with_vertices(s * target.V @ R.T + t)
         truth = s * truth @ R.T + t
         height *= s
     name = f"{shape}/{remesh}" + (f"-{fraction:g}" if remesh == "decimate" else f"-{topology}" if remesh == "topology" else "")
+    name += "" if pose == "rest" else f"/{pose}"
     target = dataclasses.replace(target, name=name)
     return CorrespondencePair(name, source, target, truth, height, came_from)
 

@@ -52,6 +52,8 @@ ENTRIES = (
     Entry("Correspondence", "correspondence.md", "our correspondence and its peers (closest point, two non-rigid "
           "ICPs) against the true positions on remeshed, moved MakeHuman variants: every run and medians", _CORR),
     Entry("Correspondence", "correspondence.csv", "the same, one row per pair, landmark kind and method", _CORR),
+    Entry("Correspondence", "correspondence_posed.csv", "the same methods (and ours without its posing stage) "
+          "on targets in a T-pose: the source's arms are 50 deg lower than the target's", _CORR),
     Entry("Correspondence", "correspondence_cumulative.png", "% of vertices below each error, per pair and method",
           _CORR),
     Entry("Transfer", "transfer.md", "joints, bones, skin weights and deformation over the walk against the "
@@ -223,7 +225,7 @@ def experiment_steps(out, *, quick: bool = False) -> list:
         steps = [
             ("correspondence", lambda: correspondence.run_benchmark(
                 out=out, methods=("workbench", "closest"), landmark_modes=("truth",), shapes=("child",),
-                remeshes=("decimate",), progress=False)),
+                remeshes=("decimate",), poses=(), progress=False)),
             ("transfer", lambda: transfer_bench.run_benchmark(
                 out=out, shapes=("child",), remeshes=("decimate",), correspondences=("ours",),
                 skin_methods=("thesis",), orientations=("fit",), progress=False, mocap=None)),

@@ -1,0 +1,143 @@
+"""Posing: the aligned source bent into the target's pose by its landmarks, as rigidly as possible."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from workbench import WorkbenchError
+from workbench.assets.synthetic import tube_mesh
+from workbench.model import Landmarks, SurfacePoint
+from workbench.stages.posing import Posing, PosingParams, handle_vertices
+
+
+def _bent_tube(degrees: float):
+    """A tube and the same tube with its upper half turned about a joint at mid-height (x axis)."""
+    tube = tube_mesh(rings=25, segments=16, height=4.0)
+    V = tube.V.copy()
+    upper = V[:, 1] > 2.0
+    R = Rotation.from_euler("x", degrees, degrees=True).as_matrix()
+    joint = np.array([0.0, 2.0, 0.0])
+    V[upper] = (V[upper] - joint) @ R.T + joint
+    return tube, tube.with_vertices(V)
+
+
+def _vertex_landmarks(mesh, idx):
+    pts = [SurfacePoint.at_vertex(mesh, int(i)) for i in idx]
+    return Landmarks(pts, pts)
+
+
+def _edge_stretch(V0, V, F):
+    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
+    l0 = np.linalg.norm(V0[E[:, 0]] - V0[E[:, 1]], axis=1)
+    l1 = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    return np.abs(l1 / l0 - 1)
+
+
+def test_the_bent_half_follows_its_landmarks_rigidly():
+    source, target = _bent_tube(60.0)
+    # a few vertices on each half: the bottom ring, mid-height and the top ring
+    idx = np.r_[0:16:4, 12 * 16:12 * 16 + 16:4, 24 * 16:24 * 16 + 16:4]
+    lm = _vertex_landmarks(source, idx)
+    res = Posing(cache=False).run(source, target, lm)
+    before = np.linalg.norm(source.V - target.V, axis=1)
+    after = np.linalg.norm(res.posed.V - target.V, axis=1)
+    top = source.V[:, 1] > 3.0
+    assert after[top].mean() < 0.1 * before[top].mean()    # measured 0.077 of 1.61: the top turned with its handles
+    assert after.mean() < 0.2 * before.mean()              # the sharp kink becomes a smooth bend (0.081 of 0.547)
+    assert res.residual.max() < 1e-5 * 4.0                 # the handles are where their landmarks go
+    assert res.residual_before.max() > 1.5
+    # as rigid as possible: the local steps keep the edges' lengths better than the first, linear solve
+    stretch = np.percentile(_edge_stretch(source.V, res.posed.V, source.F), 95)
+    linear = Posing(cache=False, pose_iterations=1).run(source, target, lm).posed.V
+    assert stretch < 0.5 * np.percentile(_edge_stretch(source.V, linear, source.F), 95)
+    assert np.array_equal(res.posed.F, source.F)
+    assert np.array_equal(res.handles, np.unique(idx))
+
+
+def test_unposed_and_already_posed_sources_are_kept():
+    source, target = _bent_tube(45.0)
+    lm = _vertex_landmarks(source, [0, 100, 200, 300, 390])
+    none = Posing(cache=False, pose="none").run(source, target, lm)
+    assert none.posed is source and np.array_equal(none.residual, none.residual_before)
+    same = Posing(cache=False).run(source, source, lm)           # the target in the source's pose
+    assert np.abs(same.posed.V - source.V).max() < 1e-5 * 4.0        # libigl's solve, to its precision
+
+
+def test_handles_are_the_landmarks_nearest_corners_moved_by_the_offset():
+    source, target = _bent_tube(30.0)
+    p = SurfacePoint(10, np.array([0.1, 0.6, 0.3]))              # nearest corner: the second
+    q = SurfacePoint(10, np.array([0.5, 0.3, 0.2]))              # the first
+    r = SurfacePoint(10, np.array([0.2, 0.7, 0.1]))              # the second again: the first pair on it wins
+    lm = Landmarks([p, q, r], [p, q, p])
+    h, X = handle_vertices(lm, source, target)
+    corners = source.F[10]
+    assert sorted(h.tolist()) == sorted([int(corners[0]), int(corners[1])])
+    rs, rt = lm.positions(source, target)
+    for v, x in zip(h, X):
+        pair = 0 if v == corners[1] else 1
+        assert np.allclose(x, source.V[v] + rt[pair] - rs[pair])
+
+
+def test_bad_parameters_and_too_few_pairs_are_refused():
+    with pytest.raises(WorkbenchError, match="pose must be"):
+        PosingParams(pose="skeleton")
+    with pytest.raises(WorkbenchError, match="pose_iterations"):
+        PosingParams(pose_iterations=0)
+    source, target = _bent_tube(30.0)
+    with pytest.raises(WorkbenchError, match="at least 3"):
+        Posing(cache=False).run(source, target, _vertex_landmarks(source, [0, 5]))
+
+
+@pytest.mark.assets
+def test_a_t_posed_target_is_met_with_posing_and_missed_without():
+    from workbench.experiments.datasets import correspondence_pair
+    from workbench.metrics import correspondence_errors
+    from workbench.pipeline import correspond
+
+    # automatic landmarks, as a user would start: the arms are 50 deg apart after the alignment
+    p = correspondence_pair("child", remesh="decimate", fraction=0.25, seed=1, pose="tpose")
+    posed = correspond(p.source, p.target, "auto", cache=False)
+    plain = correspond(p.source, p.target, "auto", cache=False, pose="none")
+    e_posed = correspondence_errors(posed.new_source.V, p.truth, p.height)
+    e_plain = correspondence_errors(plain.new_source.V, p.truth, p.height)
+    assert "posing" in list(posed.timings["stage"]) and posed.posing.applied and not plain.posing.applied
+    assert posed.posing.residual.mean() < 0.2 * posed.posing.residual_before.mean()
+    assert e_posed["mean"] < 0.5 * e_plain["mean"] and e_posed["p95"] < 0.5 * e_plain["p95"]
+    assert e_posed["mean"] < 0.4 and e_posed["p95"] < 1.5
+
+
+@pytest.mark.assets
+def test_estimated_landmarks_pose_only_a_clearly_different_pose():
+    from workbench.experiments.datasets import correspondence_pair
+    from workbench.pipeline import AUTO_POSE_THRESHOLD, Pipeline
+    from workbench.stages.landmarks import auto_landmarks
+
+    pipe = Pipeline(cache=False)
+    assert pipe.posing.params.pose_threshold == 0 and pipe.posing_auto.params.pose_threshold == AUTO_POSE_THRESHOLD
+    assert Pipeline(cache=False, pose_iterations=5).posing_auto.params.pose_threshold == 0     # given: as given
+    for pose, applied in (("rest", False), ("tpose", True)):
+        p = correspondence_pair("tall_heavy_man", remesh="decimate", fraction=0.25, seed=2, pose=pose)
+        lm = auto_landmarks(p.source, p.target, n=60)
+        res = pipe.posing_auto.run(pipe.alignment.run(p.source, p.target, lm).aligned, p.target, lm)
+        assert res.applied is applied
+
+
+@pytest.mark.assets
+def test_the_t_posed_variant_raises_the_arms_and_keeps_the_rest():
+    from workbench.experiments.datasets import correspondence_pair, posed_variant
+    from workbench.assets import makehuman as mh
+
+    rest = mh.load_body_mesh(mh.Shape.parse("child"))
+    posed = posed_variant("child", "tpose")
+    assert np.array_equal(posed.F, rest.F)
+    moved = np.linalg.norm(posed.V - rest.V, axis=1)
+    legs = rest.V[:, 1] < rest.V[:, 1].min() + 0.3 * np.ptp(rest.V[:, 1])
+    assert moved[legs].max() < 1e-9                                   # below the knees nothing moves
+    # the hand tip (the widest vertex) rises by about the arm's length times sin 50 deg
+    tip = np.argmax(rest.V[:, 0])
+    assert posed.V[tip, 1] - rest.V[tip, 1] > 0.2 * np.ptp(rest.V[:, 1])     # measured 0.24
+    assert np.array_equal(posed_variant("child", "rest").V, rest.V)
+    with pytest.raises(WorkbenchError, match="pose must be"):
+        posed_variant("child", "sitting")
+    p = correspondence_pair("child", remesh="none", move=False, pose="tpose")
+    assert p.name.endswith("/tpose") and np.allclose(p.truth, posed.V) and np.allclose(p.target.V, posed.V)
