@@ -141,3 +141,15 @@ def test_the_t_posed_variant_raises_the_arms_and_keeps_the_rest():
         posed_variant("child", "sitting")
     p = correspondence_pair("child", remesh="none", move=False, pose="tpose")
     assert p.name.endswith("/tpose") and np.allclose(p.truth, posed.V) and np.allclose(p.target.V, posed.V)
+
+
+def test_the_steps_stop_when_five_of_them_move_little():
+    source, target = _bent_tube(60.0)
+    lm = _vertex_landmarks(source, np.r_[0:16:4, 24 * 16:24 * 16 + 16:4])
+    loose = Posing(cache=False, pose_tol=1.0).run(source, target, lm)
+    assert loose.iterations == 10 and len(loose.moved) == 2       # the first five move to the handles
+    full = Posing(cache=False, pose_tol=0.0, pose_iterations=12).run(source, target, lm)
+    assert full.iterations == 12 and len(full.moved) == 3
+    assert full.moved[0] > 10 * full.moved[1]
+    default = Posing(cache=False).run(source, target, lm)
+    assert 10 <= default.iterations <= 30 and (default.iterations == 30 or default.moved[-1] < 1e-3)

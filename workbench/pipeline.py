@@ -310,7 +310,10 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         them; a by-stage value wins over a flat one. ``refine_passes`` (default: 1 for
         ``"auto"``, 0 for given landmarks), ``refine_points`` and ``refine_mu3`` set the
         refits (:mod:`workbench.stages.refinement`): each re-estimates the landmarks
-        from the last fit and runs alignment, fairing, fitting and final model again.
+        from the last fit and runs alignment, posing, fairing, fitting and final model again.
+        ``pose`` (``"arap"`` or ``"none"``), ``pose_iterations`` and ``pose_threshold`` set the
+        posing (:mod:`workbench.stages.posing`); for ``"auto"`` it poses only when an aligned
+        landmark is farther than ``AUTO_POSE_THRESHOLD`` of the target's diagonal from its target.
 
     Returns
     -------

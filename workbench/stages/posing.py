@@ -30,7 +30,7 @@ the height against 15.8-23.8 % on T-posed targets. On the child in a T-pose
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +39,9 @@ from ..model import Landmarks, Mesh
 from .base import Stage
 
 __all__ = ["PosingParams", "PosingResult", "Posing", "handle_vertices"]
+
+#: ARAP steps between convergence checks
+_CHUNK = 5
 
 
 @dataclass(frozen=True)
@@ -51,14 +54,18 @@ class PosingParams:
         ``arap`` (default): deform as described in the module docstring;
         ``none``: the aligned source as it is (the thesis).
     pose_iterations : int
-        Local/global steps of ARAP (at least 1).
+        Cap on the local/global steps of ARAP (at least 1), taken five at a time.
+    pose_tol : float
+        Stop when five steps moved no vertex by more than this fraction of the
+        target's bounding-box diagonal.
     pose_threshold : float
         Pose only when the largest landmark residual after alignment exceeds this
         fraction of the target's bounding-box diagonal; 0 (default): always.
     """
 
     pose: str = "arap"
-    pose_iterations: int = 10
+    pose_iterations: int = 30
+    pose_tol: float = 1e-3
     pose_threshold: float = 0.0
 
     def __post_init__(self):
@@ -66,6 +73,8 @@ class PosingParams:
             raise WorkbenchError(f"posing: pose must be 'arap' or 'none', got {self.pose!r}")
         if int(self.pose_iterations) < 1:
             raise WorkbenchError(f"posing: pose_iterations must be >= 1, got {self.pose_iterations}")
+        if not (np.isfinite(self.pose_tol) and self.pose_tol >= 0):
+            raise WorkbenchError(f"posing: pose_tol must be >= 0, got {self.pose_tol}")
         if not (np.isfinite(self.pose_threshold) and self.pose_threshold >= 0):
             raise WorkbenchError(f"posing: pose_threshold must be >= 0, got {self.pose_threshold}")
 
@@ -84,6 +93,10 @@ class PosingResult:
         Distance of each source landmark to its target landmark before and after.
     applied : bool
         Whether the source was deformed (``pose="arap"`` and the threshold exceeded).
+    iterations : int
+        ARAP steps taken.
+    moved : (k,) float64
+        The largest vertex move of each five steps, as a fraction of the target's diagonal.
     seconds : float
     """
 
@@ -92,6 +105,8 @@ class PosingResult:
     residual_before: np.ndarray
     residual: np.ndarray
     applied: bool = True
+    iterations: int = 0
+    moved: np.ndarray = field(default_factory=lambda: np.zeros(0))
     seconds: float = 0.0
 
 
@@ -131,7 +146,7 @@ class Posing(Stage):
     """``Posing(**params).run(aligned_source, target, landmarks)`` -> :class:`PosingResult`."""
 
     name = "posing"
-    version = 2
+    version = 3
     Params = PosingParams
 
     @staticmethod
@@ -150,13 +165,22 @@ class Posing(Stage):
         V = np.ascontiguousarray(source.V, dtype=np.float64)
         F = np.ascontiguousarray(source.F, dtype=np.int64)
         data = igl.ARAPData()
-        data.max_iter = int(p.pose_iterations)
+        data.max_iter = _CHUNK
         igl.arap_precomputation(V, F, 3, handles.astype(np.int32), data)
-        X = igl.arap_solve(np.ascontiguousarray(positions), data, V.copy())
+        bc = np.ascontiguousarray(positions)
+        X, steps, moves = V.copy(), 0, []
+        while steps < int(p.pose_iterations):
+            data.max_iter = min(_CHUNK, int(p.pose_iterations) - steps)
+            X_new = igl.arap_solve(bc, data, X.copy())
+            steps += data.max_iter
+            moves.append(float(np.linalg.norm(X_new - X, axis=1).max()) / diagonal)
+            X = X_new
+            if steps > _CHUNK and moves[-1] < p.pose_tol:       # the first chunk moves to the handles
+                break
         if not np.all(np.isfinite(X)):
             raise WorkbenchError(f"posing: as-rigid-as-possible deformation of {source.name or 'the source'} "
                                  "gave non-finite positions (degenerate triangles?)")
         posed = dataclasses.replace(source.with_vertices(X), name=f"posed({source.name})")
         rp, _ = landmarks.positions(posed, target)
         return PosingResult(posed=posed, handles=handles, residual_before=before,
-                            residual=np.linalg.norm(rp - rt, axis=1))
+                            residual=np.linalg.norm(rp - rt, axis=1), iterations=steps, moved=np.array(moves))
