@@ -222,11 +222,11 @@ class Pipeline:
                                     refined_landmarks=refined, first_fit=first, posed=po.posed, posing=po)
 
     def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str,
-             posing: Posing | None = None) -> dict:
+             posing: Posing) -> dict:
         """Alignment, posing, fairing, fitting and final model with these landmarks; appends the timing rows."""
         al, row = self._timed(self.alignment, "alignment" + label, source, target, lm)
         rows.append(row)
-        po, row = self._timed(posing or self.posing, "posing" + label, al.aligned, target, lm)
+        po, row = self._timed(posing, "posing" + label, al.aligned, target, lm)
         rows.append(row)
         # the fit starts from the posed source; its rest frames stay the aligned source's
         fa, row = self._timed(self.fairing, "fairing" + label, po.posed, target, lm)
