@@ -48,7 +48,7 @@ def test_the_bent_half_follows_its_landmarks_rigidly():
     assert res.residual_before.max() > 1.5
     # as rigid as possible: the local steps keep the edges' lengths better than the first, linear solve
     stretch = np.percentile(_edge_stretch(source.V, res.posed.V, source.F), 95)
-    linear = Posing(cache=False, pose_iterations=1).run(source, target, lm).posed.V
+    linear = Posing(cache=False, pose_coarse=0, pose_iterations=1).run(source, target, lm).posed.V
     assert stretch < 0.5 * np.percentile(_edge_stretch(source.V, linear, source.F), 95)
     assert np.array_equal(res.posed.F, source.F)
     assert np.array_equal(res.handles, np.unique(idx))
@@ -82,7 +82,13 @@ def test_bad_parameters_and_too_few_pairs_are_refused():
     with pytest.raises(WorkbenchError, match="pose must be"):
         PosingParams(pose="skeleton")
     with pytest.raises(WorkbenchError, match="pose_iterations"):
-        PosingParams(pose_iterations=0)
+        PosingParams(pose_iterations=-1)
+    with pytest.raises(WorkbenchError, match="no steps"):
+        PosingParams(pose_coarse=0, pose_iterations=0)
+    with pytest.raises(WorkbenchError, match="pose_coarse"):
+        PosingParams(pose_coarse=50)
+    with pytest.raises(WorkbenchError, match="pose_coarse_iterations"):
+        PosingParams(pose_coarse_iterations=0)
     source, target = _bent_tube(30.0)
     with pytest.raises(WorkbenchError, match="at least 3"):
         Posing(cache=False).run(source, target, _vertex_landmarks(source, [0, 5]))
@@ -148,8 +154,31 @@ def test_the_steps_stop_when_five_of_them_move_little():
     lm = _vertex_landmarks(source, np.r_[0:16:4, 24 * 16:24 * 16 + 16:4])
     loose = Posing(cache=False, pose_tol=1.0).run(source, target, lm)
     assert loose.iterations == 10 and len(loose.moved) == 2       # the first five move to the handles
-    full = Posing(cache=False, pose_tol=0.0, pose_iterations=12).run(source, target, lm)
+    full = Posing(cache=False, pose_tol=0.0, pose_iterations=12, pose_coarse=0).run(source, target, lm)
     assert full.iterations == 12 and len(full.moved) == 3
     assert full.moved[0] > 10 * full.moved[1]
+    # a source too small for a coarse level takes the coarse level's steps on itself
     default = Posing(cache=False).run(source, target, lm)
-    assert 10 <= default.iterations <= 30 and (default.iterations == 30 or default.moved[-1] < 1e-3)
+    assert default.coarse_vertices == 0 and default.coarse_iterations == 0
+    assert 10 <= default.iterations <= 110 and (default.iterations == 110 or default.moved[-1] < 1e-3)
+
+
+def test_a_coarse_level_first_gets_nearer_the_rigid_pose_in_the_same_fine_steps():
+    # ARAP from the rest shape converges slowly when handles move far: the local rotations spread
+    # a few rings per step. Solved first on a qslim decimation, the fine steps start near the end.
+    tube = tube_mesh(rings=40, segments=24, height=4.0)                  # 962 vertices
+    V = tube.V.copy()
+    upper = V[:, 1] > 2.0
+    joint = np.array([0.0, 2.0, 0.0])
+    V[upper] = (V[upper] - joint) @ Rotation.from_euler("x", 90, degrees=True).as_matrix().T + joint
+    target = tube.with_vertices(V)
+    lm = _vertex_landmarks(tube, np.r_[0:24:4, 39 * 24:40 * 24:4])       # the end rings only
+    two = Posing(cache=False, pose_coarse=200, pose_iterations=10).run(tube, target, lm)
+    one = Posing(cache=False, pose_coarse=0, pose_iterations=10).run(tube, target, lm)
+    ref = Posing(cache=False, pose_coarse=0, pose_iterations=600, pose_tol=0.0).run(tube, target, lm)
+    assert 150 <= two.coarse_vertices <= 250 and two.coarse_iterations >= 10 and two.iterations == 10
+    assert one.coarse_vertices == 0
+    off_two = np.linalg.norm(two.posed.V - ref.posed.V, axis=1).mean()
+    off_one = np.linalg.norm(one.posed.V - ref.posed.V, axis=1).mean()
+    assert off_two < 0.4 * off_one                 # measured 0.056 against 0.270 (of a 4-long tube)
+    assert two.residual.max() < 1e-5 * 4.0                           # the fine steps end on the handles

@@ -9,6 +9,18 @@ before fairing and fitting by as-rigid-as-possible deformation (Sorkine &
 Alexa 2007; libigl's ``arap_solve``, spokes-and-rims energy), each landmark's
 nearest source vertex moved by the landmark's offset to its target point.
 
+ARAP from the rest shape converges slowly when the handles move far (an arm
+raised by 50 degrees): each local/global step spreads the rotations a few rings
+further. So the deformation is first solved on a coarse copy of the source
+(libigl ``qslim`` to ``pose_coarse`` vertices, up to ``pose_coarse_iterations``
+steps, each handle on its nearest coarse vertex), carried to the source (each
+vertex at its closest coarse point's image plus its offset, turned with that
+face) and finished there by ``pose_iterations`` steps, which also put the
+handles exactly in place. Measured on the T-posed short thin woman (true
+landmarks): the posed source 1.06 / 4.05 % of the height from its true positions
+(mean / p95) after 30 steps on the source alone, 0.61 / 1.52 % after 300, and
+0.54 / 1.45 % with the coarse level and 10 steps in about the time of the 30.
+
 The fitting keeps its rest frames from the aligned source (the reference), so
 the posed mesh is only where the fit starts: nothing asks it to stay posed.
 The handles do carry the landmarks' errors into that start, so with
@@ -54,7 +66,16 @@ class PosingParams:
         ``arap`` (default): deform as described in the module docstring;
         ``none``: the aligned source as it is (the thesis).
     pose_iterations : int
-        Cap on the local/global steps of ARAP (at least 1), taken five at a time.
+        Cap on the local/global steps of ARAP on the source itself (after the
+        coarse level), taken five at a time; 0 leaves the carried coarse result
+        (the handles then only near their targets).
+    pose_coarse : int
+        Vertices of the coarse level (at least 100); a source of no more than
+        twice as many takes the coarse level's steps on itself instead; 0: no
+        coarse level (as before 2026-12-17: ``pose_iterations`` steps on the
+        source from its rest shape).
+    pose_coarse_iterations : int
+        Cap on the steps of the coarse level, with the same stopping rule.
     pose_tol : float
         Stop when five steps moved no vertex by more than this fraction of the
         target's bounding-box diagonal.
@@ -64,15 +85,23 @@ class PosingParams:
     """
 
     pose: str = "arap"
-    pose_iterations: int = 30
+    pose_iterations: int = 10
     pose_tol: float = 1e-3
     pose_threshold: float = 0.0
+    pose_coarse: int = 1500
+    pose_coarse_iterations: int = 100
 
     def __post_init__(self):
         if self.pose not in ("arap", "none"):
             raise WorkbenchError(f"posing: pose must be 'arap' or 'none', got {self.pose!r}")
-        if int(self.pose_iterations) < 1:
-            raise WorkbenchError(f"posing: pose_iterations must be >= 1, got {self.pose_iterations}")
+        if int(self.pose_iterations) < 0:
+            raise WorkbenchError(f"posing: pose_iterations must be >= 0, got {self.pose_iterations}")
+        if int(self.pose_coarse) == 0 and int(self.pose_iterations) == 0:
+            raise WorkbenchError("posing: no steps (pose_coarse=0 and pose_iterations=0); use pose='none'")
+        if int(self.pose_coarse) < 0 or (0 < int(self.pose_coarse) < 100):
+            raise WorkbenchError(f"posing: pose_coarse must be 0 or >= 100 vertices, got {self.pose_coarse}")
+        if int(self.pose_coarse_iterations) < 1:
+            raise WorkbenchError(f"posing: pose_coarse_iterations must be >= 1, got {self.pose_coarse_iterations}")
         if not (np.isfinite(self.pose_tol) and self.pose_tol >= 0):
             raise WorkbenchError(f"posing: pose_tol must be >= 0, got {self.pose_tol}")
         if not (np.isfinite(self.pose_threshold) and self.pose_threshold >= 0):
@@ -94,10 +123,12 @@ class PosingResult:
     applied : bool
         Whether the source was deformed (``pose="arap"`` and the threshold exceeded).
     iterations : int
-        ARAP steps taken.
+        ARAP steps taken on the source.
     moved : (k,) float64
         The largest vertex move of each five steps, as a fraction of the target's diagonal.
     seconds : float
+    coarse_iterations, coarse_vertices : int
+        ARAP steps on the coarse level and its vertex count (0 and 0: none).
     """
 
     posed: Mesh
@@ -108,6 +139,8 @@ class PosingResult:
     iterations: int = 0
     moved: np.ndarray = field(default_factory=lambda: np.zeros(0))
     seconds: float = 0.0
+    coarse_iterations: int = 0
+    coarse_vertices: int = 0
 
 
 def handle_vertices(landmarks: Landmarks, source: Mesh, target: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -146,7 +179,7 @@ class Posing(Stage):
     """``Posing(**params).run(aligned_source, target, landmarks)`` -> :class:`PosingResult`."""
 
     name = "posing"
-    version = 3
+    version = 4
     Params = PosingParams
 
     @staticmethod
@@ -160,27 +193,96 @@ class Posing(Stage):
         diagonal = float(np.linalg.norm(np.ptp(target.V, axis=0)))
         if p.pose == "none" or before.max() <= p.pose_threshold * diagonal:
             return PosingResult(posed=source, handles=handles, residual_before=before, residual=before, applied=False)
-        import igl
-
         V = np.ascontiguousarray(source.V, dtype=np.float64)
         F = np.ascontiguousarray(source.F, dtype=np.int64)
-        data = igl.ARAPData()
-        data.max_iter = _CHUNK
-        igl.arap_precomputation(V, F, 3, handles.astype(np.int32), data)
-        bc = np.ascontiguousarray(positions)
-        X, steps, moves = V.copy(), 0, []
-        while steps < int(p.pose_iterations):
-            data.max_iter = min(_CHUNK, int(p.pose_iterations) - steps)
-            X_new = igl.arap_solve(bc, data, X.copy())
-            steps += data.max_iter
-            moves.append(float(np.linalg.norm(X_new - X, axis=1).max()) / diagonal)
-            X = X_new
-            if steps > _CHUNK and moves[-1] < p.pose_tol:       # the first chunk moves to the handles
-                break
+        coarse = _coarse_mesh(V, F, int(p.pose_coarse)) if p.pose_coarse and len(V) > 2 * p.pose_coarse else None
+        coarse_steps, fine_cap = 0, int(p.pose_iterations)
+        if coarse is None:
+            X = V.copy()
+            if p.pose_coarse:                      # a small source: its own steps instead of the coarse ones
+                fine_cap += int(p.pose_coarse_iterations)
+        else:
+            U, G = coarse
+            ch, cpos = _coarse_handles(V, handles, positions, U)
+            Uc, coarse_steps, _ = _arap(U, G, ch, cpos, U.copy(), int(p.pose_coarse_iterations), p.pose_tol, diagonal)
+            X = _prolong(V, U, G, Uc)
+        if fine_cap:
+            X, steps, moves = _arap(V, F, handles, positions, X, fine_cap, p.pose_tol, diagonal)
+        else:
+            steps, moves = 0, []
         if not np.all(np.isfinite(X)):
             raise WorkbenchError(f"posing: as-rigid-as-possible deformation of {source.name or 'the source'} "
                                  "gave non-finite positions (degenerate triangles?)")
         posed = dataclasses.replace(source.with_vertices(X), name=f"posed({source.name})")
         rp, _ = landmarks.positions(posed, target)
         return PosingResult(posed=posed, handles=handles, residual_before=before,
-                            residual=np.linalg.norm(rp - rt, axis=1), iterations=steps, moved=np.array(moves))
+                            residual=np.linalg.norm(rp - rt, axis=1), iterations=steps, moved=np.array(moves),
+                            coarse_iterations=coarse_steps, coarse_vertices=0 if coarse is None else len(coarse[0]))
+
+
+def _arap(V, F, handles, positions, X, cap: int, tol: float, diagonal: float):
+    """Up to `cap` ARAP steps from `X`, five at a time, stopping once five moved no vertex by ``tol * diagonal``."""
+    import igl
+
+    data = igl.ARAPData()
+    data.max_iter = _CHUNK
+    igl.arap_precomputation(V, F, 3, handles.astype(np.int32), data)
+    bc = np.ascontiguousarray(positions, dtype=np.float64)
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    steps, moves = 0, []
+    while steps < cap:
+        data.max_iter = min(_CHUNK, cap - steps)
+        X_new = igl.arap_solve(bc, data, X.copy())
+        steps += data.max_iter
+        moves.append(float(np.linalg.norm(X_new - X, axis=1).max()) / diagonal)
+        X = X_new
+        if steps > _CHUNK and moves[-1] < tol:       # the first chunk moves to the handles
+            break
+    return X, steps, moves
+
+
+def _coarse_mesh(V, F, n: int):
+    """libigl qslim to about `n` vertices, or None where it fails or leaves degenerate faces."""
+    import igl
+
+    try:
+        U, G, _, _ = igl.qslim(np.asfortranarray(V), np.asfortranarray(F, dtype=np.int32), 2 * n)
+    except Exception:                                   # qslim refuses some non-manifold input
+        return None
+    U, G = np.ascontiguousarray(U, dtype=np.float64), np.ascontiguousarray(G, dtype=np.int64)
+    area = np.linalg.norm(np.cross(U[G[:, 1]] - U[G[:, 0]], U[G[:, 2]] - U[G[:, 0]]), axis=1)
+    if len(G) < 4 or not np.all(np.isfinite(U)) or np.any(area <= 1e-12 * area.max()):
+        return None
+    return U, G
+
+
+def _coarse_handles(V, handles, positions, U):
+    """Each handle's nearest coarse vertex (the first handle wins), moved by that handle's offset."""
+    from scipy.spatial import cKDTree
+
+    _, nearest = cKDTree(U).query(V[handles])
+    coarse, first = np.unique(nearest, return_index=True)
+    return coarse.astype(np.int64), U[coarse] + (positions - V[handles])[first]
+
+
+def _frames(X, F):
+    """``(m, 3, 3)``: per face, the orthonormal frame (first edge, in-plane normal to it, normal) as columns."""
+    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    e1 = b - a
+    nrm = np.cross(b - a, c - a)
+    tiny = np.finfo(float).tiny
+    e1 = e1 / np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), tiny)
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), tiny)
+    return np.stack([e1, np.cross(nrm, e1), nrm], axis=2)
+
+
+def _prolong(V, U, G, Uc):
+    """The source posed as its coarse mesh: each vertex at its closest point's image plus its offset, turned
+    with that face."""
+    from ..geometry.closest import ClosestPointQuery
+
+    cp = ClosestPointQuery(U, G).query(V)
+    faces = cp.faces
+    offset = np.einsum("nji,nj->ni", _frames(U, G)[faces], V - cp.points)        # in the rest face's frame
+    on = np.einsum("nk,nkj->nj", cp.barycentric, Uc[G[faces]])
+    return on + np.einsum("nij,nj->ni", _frames(Uc, G)[faces], offset)
