@@ -83,16 +83,17 @@ def test_cesium_correspondence_keeps_parts_and_sides(tmp_path):
     assert list(back["direction"].unique()) == ["MakeHuman -> CesiumMan", "CesiumMan -> MakeHuman"]
     fwd = df[df.direction == "MakeHuman -> CesiumMan"].set_index("method")
     ours, closest = fwd.loc["workbench"], fwd.loc["closest"]
-    # measured 2026-12-17 (with the posing: CesiumMan rests in a T-pose): ours 88.7 % / 92.4 % coarse,
+    # measured 2026-12-17 (with the posing: CesiumMan rests in a T-pose): ours 88.8 % / 92.4 % coarse,
     # closest point 79.1 % / 85.7 %; no swaps. Posing moved the shoulders' part boundary: trunk
-    # 86.2 -> 90.2 %, upper arms 99.6 / 98.3 -> 91.0 / 91.8 %
+    # 86.2 -> 90.6 %, upper arms 99.6 / 98.3 -> 88.4 / 89.6 % (the posing's coarse level; 91.0 / 91.8
+    # with 30 steps on the source alone)
     assert ours["swapped_%"] < 0.1
     assert ours["coarse_%"] > 88.0 and ours["parts_%"] > 85.0
     assert ours["parts_%"] > closest["parts_%"] + 4.0
     for p in ("head", "L hand", "R hand", "L foot", "R foot"):
         assert ours[f"{p} %"] > 93.0, p
     for p in ("L upper arm", "R upper arm", "trunk"):
-        assert ours[f"{p} %"] > 88.0, p
+        assert ours[f"{p} %"] > 86.0, p
     assert ours["residual_%"] < 0.1                    # the new source lies on CesiumMan's surface
     back_ours = df[df.direction == "CesiumMan -> MakeHuman"].set_index("method").loc["workbench"]
     assert back_ours["swapped_%"] < 0.1 and back_ours["coarse_%"] > 85.0

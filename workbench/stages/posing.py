@@ -35,8 +35,11 @@ height): with true landmarks, median over the six same-pose pairs
 automatic landmarks posing everywhere cost the short thin woman
 0.193 -> 0.209 %, while their largest aligned residual there is 2.5-4.3 % of
 the height against 15.8-23.8 % on T-posed targets. On the child in a T-pose
-(decimated): automatic landmarks 2.36 -> 0.24 %, true landmarks 0.60 -> 0.19 %;
-``nricp_sumner`` with the same landmarks 0.77 and 0.39 %.
+(decimated): automatic landmarks 2.36 -> 0.24 %, true landmarks 0.60 -> 0.19 %
+(0.165 % with the coarse level); ``nricp_sumner`` with the same landmarks 0.77
+and 0.39 %. Over the benchmark's three T-posed targets with true landmarks the
+coarse level took the median fit from 0.180 / 0.742 to 0.165 / 0.589 % (mean /
+p95).
 """
 
 from __future__ import annotations
