@@ -45,6 +45,7 @@ p95).
 from __future__ import annotations
 
 import dataclasses
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,8 @@ from ..model import Landmarks, Mesh
 from .base import Stage
 
 __all__ = ["PosingParams", "PosingResult", "Posing", "handle_vertices"]
+
+logger = logging.getLogger(__name__)
 
 #: ARAP steps between convergence checks
 _CHUNK = 5
@@ -250,11 +253,13 @@ def _coarse_mesh(V, F, n: int):
 
     try:
         U, G, _, _ = igl.qslim(np.asfortranarray(V), np.asfortranarray(F, dtype=np.int32), 2 * n)
-    except Exception:                                   # qslim refuses some non-manifold input
+    except Exception as exc:                            # qslim refuses some non-manifold input
+        logger.warning("posing: qslim failed (%s); posing on the source alone", exc)
         return None
     U, G = np.ascontiguousarray(U, dtype=np.float64), np.ascontiguousarray(G, dtype=np.int64)
     area = np.linalg.norm(np.cross(U[G[:, 1]] - U[G[:, 0]], U[G[:, 2]] - U[G[:, 0]]), axis=1)
     if len(G) < 4 or not np.all(np.isfinite(U)) or np.any(area <= 1e-12 * area.max()):
+        logger.warning("posing: the coarse copy has degenerate faces; posing on the source alone")
         return None
     return U, G
 
