@@ -89,8 +89,6 @@ def test_bad_parameters_and_too_few_pairs_are_refused():
         PosingParams(pose_coarse=50)
     with pytest.raises(WorkbenchError, match="pose_coarse_iterations"):
         PosingParams(pose_coarse_iterations=0)
-    with pytest.raises(WorkbenchError, match="pose_differs"):
-        PosingParams(pose_differs=float("nan"))
     source, target = _bent_tube(30.0)
     with pytest.raises(WorkbenchError, match="at least 3"):
         Posing(cache=False).run(source, target, _vertex_landmarks(source, [0, 5]))
@@ -184,9 +182,3 @@ def test_a_coarse_level_first_gets_nearer_the_rigid_pose_in_the_same_fine_steps(
     off_one = np.linalg.norm(one.posed.V - ref.posed.V, axis=1).mean()
     assert off_two < 0.4 * off_one                 # measured 0.056 against 0.270 (of a 4-long tube)
     assert two.residual.max() < 1e-5 * 4.0                           # the fine steps end on the handles
-    assert two.differs and one.differs
-    # a pose that does not differ skips the coarse level: its handles hardly move
-    V5 = tube.V.copy()
-    V5[upper] = (V5[upper] - joint) @ Rotation.from_euler("x", 2, degrees=True).as_matrix().T + joint
-    same = Posing(cache=False, pose_coarse=200, pose_iterations=10).run(tube, tube.with_vertices(V5), lm)
-    assert not same.differs and same.coarse_vertices == 0 and same.applied

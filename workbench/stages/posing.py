@@ -21,14 +21,9 @@ landmarks): the posed source 1.06 / 4.05 % of the height from its true positions
 (mean / p95) after 30 steps on the source alone, 0.61 / 1.52 % after 300, and
 0.54 / 1.45 % with the coarse level and 10 steps in about the time of the 30.
 
-Where the pose differs (``pose_differs``: an aligned landmark farther from its
-target than 6 % of the target's diagonal) and the landmarks are given or
-refined, the posed source is also the fitting's reference (its rest frames; see
-:func:`workbench.pipeline.fitting_reference`), so the stiff steps do not pull
-the limbs back towards the source's pose. Otherwise the fitting keeps the
-aligned source's rest frames and the posed mesh is only where the fit starts.
-A pose that does not differ also skips the coarse level (below): its handles
-move little, and the source's own steps converge. The handles do carry the landmarks' errors into that start, so with
+The fitting keeps its rest frames from the aligned source (the reference), so
+the posed mesh is only where the fit starts: nothing asks it to stay posed.
+The handles do carry the landmarks' errors into that start, so with
 ``pose_threshold > 0`` the stage poses only when some aligned landmark is
 farther from its target than that fraction of the target's bounding-box
 diagonal: a pose difference, not landmark noise. :func:`workbench.correspond`
@@ -87,13 +82,6 @@ class PosingParams:
         source from its rest shape).
     pose_coarse_iterations : int
         Cap on the steps of the coarse level, with the same stopping rule.
-    pose_differs : float
-        The pose differs when the largest aligned landmark residual exceeds this
-        fraction of the target's bounding-box diagonal (0.06, as
-        :data:`~workbench.pipeline.AUTO_POSE_THRESHOLD`). Only then does the coarse
-        level run (otherwise the handles move little and the source's own steps
-        converge), and only then may :class:`~workbench.pipeline.Pipeline` take the
-        posed source as the fitting's reference (``PosingResult.differs``).
     pose_tol : float
         Stop when five steps moved no vertex by more than this fraction of the
         target's bounding-box diagonal.
@@ -108,7 +96,6 @@ class PosingParams:
     pose_threshold: float = 0.0
     pose_coarse: int = 1500
     pose_coarse_iterations: int = 100
-    pose_differs: float = 0.06
 
     def __post_init__(self):
         if self.pose not in ("arap", "none"):
@@ -121,8 +108,6 @@ class PosingParams:
             raise WorkbenchError(f"posing: pose_coarse must be 0 or >= 100 vertices, got {self.pose_coarse}")
         if int(self.pose_coarse_iterations) < 1:
             raise WorkbenchError(f"posing: pose_coarse_iterations must be >= 1, got {self.pose_coarse_iterations}")
-        if not (self.pose_differs >= 0):                           # inf allowed, NaN refused
-            raise WorkbenchError(f"posing: pose_differs must be >= 0, got {self.pose_differs}")
         if not (np.isfinite(self.pose_tol) and self.pose_tol >= 0):
             raise WorkbenchError(f"posing: pose_tol must be >= 0, got {self.pose_tol}")
         if not (np.isfinite(self.pose_threshold) and self.pose_threshold >= 0):
@@ -150,8 +135,6 @@ class PosingResult:
     seconds : float
     coarse_iterations, coarse_vertices : int
         ARAP steps on the coarse level and its vertex count (0 and 0: none).
-    differs : bool
-        Whether the pose differed (see ``pose_differs``).
     """
 
     posed: Mesh
@@ -164,7 +147,6 @@ class PosingResult:
     seconds: float = 0.0
     coarse_iterations: int = 0
     coarse_vertices: int = 0
-    differs: bool = False
 
 
 def handle_vertices(landmarks: Landmarks, source: Mesh, target: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -203,7 +185,7 @@ class Posing(Stage):
     """``Posing(**params).run(aligned_source, target, landmarks)`` -> :class:`PosingResult`."""
 
     name = "posing"
-    version = 5
+    version = 4
     Params = PosingParams
 
     @staticmethod
@@ -216,13 +198,10 @@ class Posing(Stage):
         handles, positions = handle_vertices(landmarks, source, target)
         diagonal = float(np.linalg.norm(np.ptp(target.V, axis=0)))
         if p.pose == "none" or before.max() <= p.pose_threshold * diagonal:
-            return PosingResult(posed=source, handles=handles, residual_before=before, residual=before, applied=False,
-                                differs=bool(before.max() > p.pose_differs * diagonal))
+            return PosingResult(posed=source, handles=handles, residual_before=before, residual=before, applied=False)
         V = np.ascontiguousarray(source.V, dtype=np.float64)
         F = np.ascontiguousarray(source.F, dtype=np.int64)
-        differs = bool(before.max() > p.pose_differs * diagonal)
-        big = p.pose_coarse and len(V) > 2 * p.pose_coarse
-        coarse = _coarse_mesh(V, F, int(p.pose_coarse)) if big and differs else None
+        coarse = _coarse_mesh(V, F, int(p.pose_coarse)) if p.pose_coarse and len(V) > 2 * p.pose_coarse else None
         coarse_steps, fine_cap = 0, int(p.pose_iterations)
         if coarse is None:
             X = V.copy()
@@ -244,8 +223,7 @@ class Posing(Stage):
         rp, _ = landmarks.positions(posed, target)
         return PosingResult(posed=posed, handles=handles, residual_before=before,
                             residual=np.linalg.norm(rp - rt, axis=1), iterations=steps, moved=np.array(moves),
-                            coarse_iterations=coarse_steps, coarse_vertices=0 if coarse is None else len(coarse[0]),
-                            differs=differs)
+                            coarse_iterations=coarse_steps, coarse_vertices=0 if coarse is None else len(coarse[0]))
 
 
 def _arap(V, F, handles, positions, X, cap: int, tol: float, diagonal: float):
