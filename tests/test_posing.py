@@ -89,6 +89,8 @@ def test_bad_parameters_and_too_few_pairs_are_refused():
         PosingParams(pose_coarse=50)
     with pytest.raises(WorkbenchError, match="pose_coarse_iterations"):
         PosingParams(pose_coarse_iterations=0)
+    with pytest.raises(WorkbenchError, match="pose_differs"):
+        PosingParams(pose_differs=float("nan"))
     source, target = _bent_tube(30.0)
     with pytest.raises(WorkbenchError, match="at least 3"):
         Posing(cache=False).run(source, target, _vertex_landmarks(source, [0, 5]))
@@ -182,3 +184,22 @@ def test_a_coarse_level_first_gets_nearer_the_rigid_pose_in_the_same_fine_steps(
     off_one = np.linalg.norm(one.posed.V - ref.posed.V, axis=1).mean()
     assert off_two < 0.4 * off_one                 # measured 0.056 against 0.270 (of a 4-long tube)
     assert two.residual.max() < 1e-5 * 4.0                           # the fine steps end on the handles
+    assert two.differs and one.differs
+
+
+def test_a_pose_that_does_not_differ_skips_the_coarse_level():
+    tube = tube_mesh(rings=40, segments=24, height=4.0)                  # 962 vertices
+    V = tube.V.copy()
+    upper = V[:, 1] > 2.0
+    joint = np.array([0.0, 2.0, 0.0])
+    V[upper] = (V[upper] - joint) @ Rotation.from_euler("x", 2, degrees=True).as_matrix().T + joint
+    lm = _vertex_landmarks(tube, np.r_[0:24:4, 39 * 24:40 * 24:4])
+    # the top ring moves 0.07 of a 4.1 diagonal: 1.7 %, under pose_differs = 6 %
+    same = Posing(cache=False, pose_coarse=200, pose_iterations=10).run(tube, tube.with_vertices(V), lm)
+    assert same.applied and not same.differs
+    assert same.coarse_vertices == 0 and same.coarse_iterations == 0 and same.iterations == 10
+    assert same.residual.max() < 1e-5 * 4.0
+    # the same bend with a lower bar takes the coarse level
+    low = Posing(cache=False, pose_coarse=200, pose_iterations=10, pose_differs=0.005).run(
+        tube, tube.with_vertices(V), lm)
+    assert low.differs and 150 <= low.coarse_vertices <= 250

@@ -21,6 +21,12 @@ landmarks): the posed source 1.06 / 4.05 % of the height from its true positions
 (mean / p95) after 30 steps on the source alone, 0.61 / 1.52 % after 300, and
 0.54 / 1.45 % with the coarse level and 10 steps in about the time of the 30.
 
+A pose that does not differ (``pose_differs``: no aligned landmark farther
+from its target than 6 % of the target's diagonal, as on same-pose pairs) skips
+the coarse level: its handles move little and the source's own
+``pose_iterations`` steps converge. On the benchmark's same-pose pairs with true
+landmarks the fits were the same without it, and it saved about 0.5 s a pair.
+
 The fitting keeps its rest frames from the aligned source (the reference), so
 the posed mesh is only where the fit starts: nothing asks it to stay posed.
 The handles do carry the landmarks' errors into that start, so with
@@ -82,6 +88,13 @@ class PosingParams:
         source from its rest shape).
     pose_coarse_iterations : int
         Cap on the steps of the coarse level, with the same stopping rule.
+    pose_differs : float
+        The pose differs when the largest aligned landmark residual exceeds this
+        fraction of the target's bounding-box diagonal (0.06, as
+        :data:`~workbench.pipeline.AUTO_POSE_THRESHOLD`). Only then does the
+        coarse level run; otherwise the handles move little and
+        ``pose_iterations`` steps on the source converge
+        (``PosingResult.differs``).
     pose_tol : float
         Stop when five steps moved no vertex by more than this fraction of the
         target's bounding-box diagonal.
@@ -96,6 +109,7 @@ class PosingParams:
     pose_threshold: float = 0.0
     pose_coarse: int = 1500
     pose_coarse_iterations: int = 100
+    pose_differs: float = 0.06
 
     def __post_init__(self):
         if self.pose not in ("arap", "none"):
@@ -108,6 +122,8 @@ class PosingParams:
             raise WorkbenchError(f"posing: pose_coarse must be 0 or >= 100 vertices, got {self.pose_coarse}")
         if int(self.pose_coarse_iterations) < 1:
             raise WorkbenchError(f"posing: pose_coarse_iterations must be >= 1, got {self.pose_coarse_iterations}")
+        if not (self.pose_differs >= 0):                           # inf allowed (never coarse), NaN refused
+            raise WorkbenchError(f"posing: pose_differs must be >= 0, got {self.pose_differs}")
         if not (np.isfinite(self.pose_tol) and self.pose_tol >= 0):
             raise WorkbenchError(f"posing: pose_tol must be >= 0, got {self.pose_tol}")
         if not (np.isfinite(self.pose_threshold) and self.pose_threshold >= 0):
@@ -135,6 +151,8 @@ class PosingResult:
     seconds : float
     coarse_iterations, coarse_vertices : int
         ARAP steps on the coarse level and its vertex count (0 and 0: none).
+    differs : bool
+        Whether the pose differed (see ``PosingParams.pose_differs``).
     """
 
     posed: Mesh
@@ -147,6 +165,7 @@ class PosingResult:
     seconds: float = 0.0
     coarse_iterations: int = 0
     coarse_vertices: int = 0
+    differs: bool = False
 
 
 def handle_vertices(landmarks: Landmarks, source: Mesh, target: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -185,7 +204,7 @@ class Posing(Stage):
     """``Posing(**params).run(aligned_source, target, landmarks)`` -> :class:`PosingResult`."""
 
     name = "posing"
-    version = 4
+    version = 5
     Params = PosingParams
 
     @staticmethod
@@ -197,15 +216,18 @@ class Posing(Stage):
         before = np.linalg.norm(rs - rt, axis=1)
         handles, positions = handle_vertices(landmarks, source, target)
         diagonal = float(np.linalg.norm(np.ptp(target.V, axis=0)))
+        differs = bool(before.max() > p.pose_differs * diagonal)
         if p.pose == "none" or before.max() <= p.pose_threshold * diagonal:
-            return PosingResult(posed=source, handles=handles, residual_before=before, residual=before, applied=False)
+            return PosingResult(posed=source, handles=handles, residual_before=before, residual=before, applied=False,
+                                differs=differs)
         V = np.ascontiguousarray(source.V, dtype=np.float64)
         F = np.ascontiguousarray(source.F, dtype=np.int64)
-        coarse = _coarse_mesh(V, F, int(p.pose_coarse)) if p.pose_coarse and len(V) > 2 * p.pose_coarse else None
+        big = p.pose_coarse and len(V) > 2 * p.pose_coarse
+        coarse = _coarse_mesh(V, F, int(p.pose_coarse)) if big and differs else None
         coarse_steps, fine_cap = 0, int(p.pose_iterations)
         if coarse is None:
             X = V.copy()
-            if p.pose_coarse:                      # a small source: its own steps instead of the coarse ones
+            if p.pose_coarse and (differs or not big):  # a small source, or qslim failed: its own steps instead
                 fine_cap += int(p.pose_coarse_iterations)
         else:
             U, G = coarse
@@ -223,7 +245,8 @@ class Posing(Stage):
         rp, _ = landmarks.positions(posed, target)
         return PosingResult(posed=posed, handles=handles, residual_before=before,
                             residual=np.linalg.norm(rp - rt, axis=1), iterations=steps, moved=np.array(moves),
-                            coarse_iterations=coarse_steps, coarse_vertices=0 if coarse is None else len(coarse[0]))
+                            coarse_iterations=coarse_steps, coarse_vertices=0 if coarse is None else len(coarse[0]),
+                            differs=differs)
 
 
 def _arap(V, F, handles, positions, X, cap: int, tol: float, diagonal: float):
