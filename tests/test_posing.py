@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 from workbench import WorkbenchError
 from workbench.assets.synthetic import tube_mesh
 from workbench.model import Landmarks, SurfacePoint
-from workbench.stages.posing import Posing, PosingParams, handle_vertices
+from workbench.stages.posing import Posing, PosingParams, edge_strain, handle_vertices
 
 
 def _bent_tube(degrees: float):
@@ -203,3 +203,45 @@ def test_a_pose_that_does_not_differ_skips_the_coarse_level():
     low = Posing(cache=False, pose_coarse=200, pose_iterations=10, pose_differs=0.005).run(
         tube, tube.with_vertices(V), lm)
     assert low.differs and 150 <= low.coarse_vertices <= 250
+
+
+def test_strain_tells_a_bend_from_a_stretch():
+    # a rigid bend of the tube's top keeps most edges (strain near the joint); handles that also
+    # stretch it by half force a change of proportions into the posed mesh
+    source, target = _bent_tube(60.0)
+    lm = _vertex_landmarks(source, np.r_[0:16:4, 24 * 16:24 * 16 + 16:4])
+    bent = Posing(cache=False).run(source, target, lm)
+    stretched_V = target.V.copy()
+    stretched_V[:, 1] *= 1.5
+    stretched = Posing(cache=False).run(source, target.with_vertices(stretched_V), lm)
+    assert bent.applied and stretched.applied
+    assert bent.strain < 0.06                                              # measured 0.040
+    assert stretched.strain > PosingParams().pose_reference_strain > bent.strain  # measured 0.115
+    assert edge_strain(source.V, source.V, source.F) == 0.0
+    # not applied: no strain
+    same = Posing(cache=False, pose_threshold=10.0).run(source, target, lm)
+    assert not same.applied and same.strain == 0.0
+
+
+def test_only_a_nearly_isometric_posed_source_from_trusted_landmarks_is_the_reference():
+    from workbench.pipeline import fitting_reference
+
+    source, target = _bent_tube(60.0)
+    lm = _vertex_landmarks(source, np.r_[0:16:4, 24 * 16:24 * 16 + 16:4])
+    po = Posing(cache=False).run(source, target, lm)
+    assert po.differs
+    assert fitting_reference(source, po, trusted=True, max_strain=0.08) is po.posed
+    assert fitting_reference(source, po, trusted=False, max_strain=0.08) is source
+    assert fitting_reference(source, po, trusted=True, max_strain=po.strain / 2) is source
+    with pytest.raises(WorkbenchError, match="pose_reference_strain"):
+        PosingParams(pose_reference_strain=float("nan"))
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    from workbench import pipeline
+    from workbench.stages import posing
+    for module in (posing, pipeline):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__

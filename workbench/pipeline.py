@@ -27,7 +27,7 @@ from .stages.posing import Posing, PosingParams, PosingResult
 from .stages.refinement import Refinement, RefinementParams
 
 __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams",
-           "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "automatic_params"]
+           "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "automatic_params", "fitting_reference"]
 
 #: The fitting's landmark weight for automatic landmarks (when ``mu3`` is not given).
 #: They are good to about 0.7 % of the height (median, benchmark pairs), so they place
@@ -204,14 +204,16 @@ class Pipeline:
         rows.append(row)
         automatic = isinstance(landmarks, str) and landmarks == "auto"
         posing = self.posing_auto if automatic else self.posing
-        fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing)
+        fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing,
+                        posed_reference=not automatic)
         first, refined = None, None
         for k in range(self.refinement.params.passes(automatic)):
             first = fit["final"].new_source if first is None else first
             ref, row = self._timed(self.refinement, "landmarks (refined)", lm, source, fit["final"].new_source, target)
             rows.append(row)
             refined = ref.landmarks
-            fit = self._fit(source, target, refined, self.fitting_refined, rows, " (refit)", posing)
+            fit = self._fit(source, target, refined, self.fitting_refined, rows, " (refit)", posing,
+                            posed_reference=True)
         timings = _timings(rows)
         timings["source_vertices"] = source.n_vertices
         timings["target_vertices"] = target.n_vertices
@@ -222,20 +224,61 @@ class Pipeline:
                                     refined_landmarks=refined, first_fit=first, posed=po.posed, posing=po)
 
     def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str,
-             posing: Posing) -> dict:
-        """Alignment, posing, fairing, fitting and final model with these landmarks; appends the timing rows."""
+             posing: Posing, *, posed_reference: bool) -> dict:
+        """Alignment, posing, fairing, fitting and final model with these landmarks; appends the timing rows.
+
+        With `posed_reference` (given or refined landmarks, not raw automatic ones) and a pose that
+        differs (``PosingResult.differs``), the posed source is the fitting's reference (rest frames),
+        so that the stiff steps do not pull the limbs back towards the source's pose; otherwise the
+        aligned source is: raw automatic handles distort the posed mesh, and on a pose that does not
+        differ the posed mesh adds only the handles' distortions.
+        """
         al, row = self._timed(self.alignment, "alignment" + label, source, target, lm)
         rows.append(row)
         po, row = self._timed(posing, "posing" + label, al.aligned, target, lm)
         rows.append(row)
-        # the fit starts from the posed source; its rest frames stay the aligned source's
+        # the fit starts from the posed source; its rest frames are the aligned source's, or the posed one's
         fa, row = self._timed(self.fairing, "fairing" + label, po.posed, target, lm)
         rows.append(row)
-        fi, row = self._timed(fitting, "fitting" + label, fa.faired_source, fa.faired_target, lm, al.aligned)
+        reference = fitting_reference(al.aligned, po, trusted=posed_reference,
+                                      max_strain=posing.params.pose_reference_strain)
+        fi, row = self._timed(fitting, "fitting" + label, fa.faired_source, fa.faired_target, lm, reference)
         rows.append(row)
         fm, row = self._timed(self.final, "final model" + label, fi.fitted, fa.faired_target, target)
         rows.append(row)
         return {"alignment": al, "posing": po, "fairing": fa, "fitting": fi, "final": fm}
+
+
+def fitting_reference(aligned: Mesh, posing: PosingResult, *, trusted: bool, max_strain: float) -> Mesh:
+    """The mesh whose rest frames the fitting keeps: the posed source or the aligned one.
+
+    The posed source where the pose differs (``posing.differs``), its handles come
+    from `trusted` landmarks (given, or refined from a first fit) and it is nearly
+    isometric to the aligned source (``posing.strain <= max_strain``); else the
+    aligned source. Measured on the correspondence benchmark's T-posed targets with
+    true landmarks (mean / p95 %, 2026-12-17): 0.157 / 0.589 -> 0.109 / 0.485 (tall
+    heavy man), 0.172 / 0.757 -> 0.131 / 0.495 (short thin woman), 0.165 / 0.529 ->
+    0.163 / 0.591 (child); their posed sources' strain 0.017-0.022 (refined automatic
+    landmarks 0.030-0.048). Raw automatic handles distort the posed mesh, which as the
+    reference the fit keeps (the T-posed child decimated to a quarter: 0.30 -> 1.16 %);
+    on a pose that does not differ the posed mesh adds only the handles' distortions
+    (same-pose pairs 0.070 -> 0.090 %); between MakeHuman and CesiumMan (strain 0.151)
+    the handles force a change of proportions into the posed mesh and it cost 2 points
+    of body parts.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from workbench.model import Mesh
+    >>> from workbench.stages.posing import PosingResult
+    >>> a = Mesh(np.eye(3), np.array([[0, 1, 2]])); b = a.with_vertices(2 * np.eye(3))
+    >>> po = PosingResult(posed=b, handles=np.arange(3), residual_before=np.ones(3), residual=np.zeros(3),
+    ...                   differs=True, strain=0.05)
+    >>> [fitting_reference(a, po, trusted=t, max_strain=s) is b for t, s in ((True, 0.08), (False, 0.08), (True, 0.01))]
+    [True, False, False]
+    """
+    use = trusted and posing.applied and posing.differs and posing.strain <= max_strain
+    return posing.posed if use else aligned
 
 
 def _timings(rows: list) -> pd.DataFrame:
@@ -315,7 +358,9 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         and ``pose_threshold`` set the posing (:mod:`workbench.stages.posing`); for ``"auto"`` it
         poses only when an aligned landmark is farther than ``AUTO_POSE_THRESHOLD`` of the target's
         diagonal from its target, and the coarse level runs only where one is farther than
-        ``pose_differs`` (the same 6 %).
+        ``pose_differs`` (the same 6 %). Where the pose differs and the posed source is nearly
+        isometric to the aligned one, given and refined landmarks' fits keep the posed source's
+        rest frames (:func:`fitting_reference`).
 
     Returns
     -------

@@ -27,8 +27,18 @@ the coarse level: its handles move little and the source's own
 ``pose_iterations`` steps converge. On the benchmark's same-pose pairs with true
 landmarks the fits were the same without it, and it saved about 0.5 s a pair.
 
-The fitting keeps its rest frames from the aligned source (the reference), so
-the posed mesh is only where the fit starts: nothing asks it to stay posed.
+Where the pose differs, the landmarks are given or refined (not raw automatic
+ones) and the posed source is nearly isometric to the aligned one (its mean
+edge strain, ``PosingResult.strain``, at most ``pose_reference_strain`` =
+0.08), the posed source is also the fitting's reference, its rest frames (see
+:func:`workbench.pipeline.fitting_reference`), so the stiff steps do not pull
+the limbs back towards the source's pose. Otherwise the fitting keeps the
+aligned source's rest frames and the posed mesh is only where the fit starts:
+nothing asks it to stay posed. Strain tells a change of pose from a change of
+proportions that the handles force into the posed mesh: 0.017-0.048 on the
+benchmark's T-posed targets (true and refined landmarks), where the posed
+reference gains, and 0.151 both ways between MakeHuman and CesiumMan, where it
+loses.
 The handles do carry the landmarks' errors into that start, so with
 ``pose_threshold > 0`` the stage poses only when some aligned landmark is
 farther from its target than that fraction of the target's bounding-box
@@ -60,7 +70,7 @@ from ..errors import WorkbenchError
 from ..model import Landmarks, Mesh
 from .base import Stage
 
-__all__ = ["PosingParams", "PosingResult", "Posing", "handle_vertices"]
+__all__ = ["PosingParams", "PosingResult", "Posing", "handle_vertices", "edge_strain"]
 
 logger = logging.getLogger(__name__)
 
@@ -95,6 +105,11 @@ class PosingParams:
         coarse level run; otherwise the handles move little and
         ``pose_iterations`` steps on the source converge
         (``PosingResult.differs``).
+    pose_reference_strain : float
+        The posed source may be the fitting's reference only where its mean edge
+        strain against the aligned source (``PosingResult.strain``) is at most this
+        (0 keeps the aligned source's rest frames everywhere); see
+        :func:`workbench.pipeline.fitting_reference`.
     pose_tol : float
         Stop when five steps moved no vertex by more than this fraction of the
         target's bounding-box diagonal.
@@ -110,6 +125,7 @@ class PosingParams:
     pose_coarse: int = 1500
     pose_coarse_iterations: int = 100
     pose_differs: float = 0.06
+    pose_reference_strain: float = 0.08
 
     def __post_init__(self):
         if self.pose not in ("arap", "none"):
@@ -124,6 +140,8 @@ class PosingParams:
             raise WorkbenchError(f"posing: pose_coarse_iterations must be >= 1, got {self.pose_coarse_iterations}")
         if not (self.pose_differs >= 0):                           # inf allowed (never coarse), NaN refused
             raise WorkbenchError(f"posing: pose_differs must be >= 0, got {self.pose_differs}")
+        if not (self.pose_reference_strain >= 0):                  # inf allowed, NaN refused
+            raise WorkbenchError(f"posing: pose_reference_strain must be >= 0, got {self.pose_reference_strain}")
         if not (np.isfinite(self.pose_tol) and self.pose_tol >= 0):
             raise WorkbenchError(f"posing: pose_tol must be >= 0, got {self.pose_tol}")
         if not (np.isfinite(self.pose_threshold) and self.pose_threshold >= 0):
@@ -153,6 +171,9 @@ class PosingResult:
         ARAP steps on the coarse level and its vertex count (0 and 0: none).
     differs : bool
         Whether the pose differed (see ``PosingParams.pose_differs``).
+    strain : float
+        Mean over the source's edges of ``| |e_posed| / |e_aligned| - 1 |`` (0 when
+        not applied): how far the posed source is from isometric to the aligned one.
     """
 
     posed: Mesh
@@ -166,6 +187,7 @@ class PosingResult:
     coarse_iterations: int = 0
     coarse_vertices: int = 0
     differs: bool = False
+    strain: float = 0.0
 
 
 def handle_vertices(landmarks: Landmarks, source: Mesh, target: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -204,7 +226,7 @@ class Posing(Stage):
     """``Posing(**params).run(aligned_source, target, landmarks)`` -> :class:`PosingResult`."""
 
     name = "posing"
-    version = 5
+    version = 6
     Params = PosingParams
 
     @staticmethod
@@ -246,7 +268,37 @@ class Posing(Stage):
         return PosingResult(posed=posed, handles=handles, residual_before=before,
                             residual=np.linalg.norm(rp - rt, axis=1), iterations=steps, moved=np.array(moves),
                             coarse_iterations=coarse_steps, coarse_vertices=0 if coarse is None else len(coarse[0]),
-                            differs=differs)
+                            differs=differs, strain=edge_strain(source.V, X, source.F))
+
+
+def edge_strain(V, X, F) -> float:
+    """Mean relative change of edge length from `V` to `X`.
+
+    Parameters
+    ----------
+    V, X : (n, 3) float
+        Rest and deformed positions of the same mesh.
+    F : (m, 3) int
+
+    Returns
+    -------
+    float
+        ``mean_e | |X_i - X_j| / |V_i - V_j| - 1 |`` over the unique edges (zero-length
+        rest edges skipped); 0 for an isometry.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> V = np.eye(3); F = np.array([[0, 1, 2]])
+    >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])               # a quarter turn
+    >>> round(edge_strain(V, 2 * V, F), 6), round(edge_strain(V, V @ R.T + 5, F), 6)
+    (1.0, 0.0)
+    """
+    E = np.unique(np.sort(np.r_[F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1), axis=0)
+    rest = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    ok = rest > 0
+    now = np.linalg.norm(X[E[ok, 0]] - X[E[ok, 1]], axis=1)
+    return float(np.abs(now / rest[ok] - 1.0).mean()) if ok.any() else 0.0
 
 
 def _arap(V, F, handles, positions, X, cap: int, tol: float, diagonal: float):
