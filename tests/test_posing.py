@@ -245,3 +245,25 @@ def test_docstring_examples_run():
     for module in (posing, pipeline):
         result = doctest.testmod(module)
         assert result.attempted > 0 and result.failed == 0, module.__name__
+
+
+def test_provisional_landmarks_keep_the_aligned_reference(monkeypatch):
+    # landmarks that a refit re-estimates (refine_passes > 0) are provisional: only the refit's fit
+    # may take the posed source as its reference; given landmarks with no refit may at once
+    from workbench import pipeline
+
+    calls = []
+    real = pipeline.fitting_reference
+
+    def spy(aligned, posing, *, trusted, max_strain):
+        calls.append(trusted)
+        return real(aligned, posing, trusted=trusted, max_strain=max_strain)
+
+    monkeypatch.setattr(pipeline, "fitting_reference", spy)
+    source, target = _bent_tube(60.0)
+    lm = _vertex_landmarks(source, np.r_[0:16:4, 24 * 16:24 * 16 + 16:4])
+    pipeline.correspond(source, target, lm, cache=False, refine_passes=1)
+    assert calls == [False, True]
+    calls.clear()
+    pipeline.correspond(source, target, lm, cache=False)
+    assert calls == [True]

@@ -204,10 +204,13 @@ class Pipeline:
         rows.append(row)
         automatic = isinstance(landmarks, str) and landmarks == "auto"
         posing = self.posing_auto if automatic else self.posing
+        passes = self.refinement.params.passes(automatic)
+        # landmarks that a refit will re-estimate (automatic ones, or any with refine_passes > 0) are
+        # provisional: their fit keeps the aligned source's rest frames; the last fit's may be the posed ones
         fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing,
-                        posed_reference=not automatic)
+                        posed_reference=not automatic and passes == 0)
         first, refined = None, None
-        for k in range(self.refinement.params.passes(automatic)):
+        for k in range(passes):
             first = fit["final"].new_source if first is None else first
             ref, row = self._timed(self.refinement, "landmarks (refined)", lm, source, fit["final"].new_source, target)
             rows.append(row)
@@ -227,7 +230,8 @@ class Pipeline:
              posing: Posing, *, posed_reference: bool) -> dict:
         """Alignment, posing, fairing, fitting and final model with these landmarks; appends the timing rows.
 
-        With `posed_reference` (given or refined landmarks, not raw automatic ones) and a pose that
+        With `posed_reference` (given landmarks that no refit follows, or refined ones; not raw
+        automatic or otherwise provisional ones) and a pose that
         differs (``PosingResult.differs``), the posed source is the fitting's reference (rest frames),
         so that the stiff steps do not pull the limbs back towards the source's pose; otherwise the
         aligned source is: raw automatic handles distort the posed mesh, and on a pose that does not
@@ -253,7 +257,7 @@ def fitting_reference(aligned: Mesh, posing: PosingResult, *, trusted: bool, max
     """The mesh whose rest frames the fitting keeps: the posed source or the aligned one.
 
     The posed source where the pose differs (``posing.differs``), its handles come
-    from `trusted` landmarks (given, or refined from a first fit) and it is nearly
+    from `trusted` landmarks (given ones that no refit follows, or refined from a first fit) and it is nearly
     isometric to the aligned source (``posing.strain <= max_strain``); else the
     aligned source. Measured on the correspondence benchmark's T-posed targets with
     true landmarks (mean / p95 %, 2026-12-17): 0.157 / 0.589 -> 0.109 / 0.485 (tall

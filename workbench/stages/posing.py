@@ -28,7 +28,7 @@ the coarse level: its handles move little and the source's own
 landmarks the fits were the same without it, and it saved about 0.5 s a pair.
 
 Where the pose differs, the landmarks are given or refined (not raw automatic
-ones) and the posed source is nearly isometric to the aligned one (its mean
+ones, nor any that a refit re-estimates) and the posed source is nearly isometric to the aligned one (its mean
 edge strain, ``PosingResult.strain``, at most ``pose_reference_strain`` =
 0.08), the posed source is also the fitting's reference, its rest frames (see
 :func:`workbench.pipeline.fitting_reference`), so the stiff steps do not pull
