@@ -25,13 +25,17 @@ Errors are distances of every source vertex's new position to its true
 position on the target, in % of the target's height; ``heldout`` is the mean
 error at landmarks left out of the fit; ``flipped`` counts triangles whose
 orientation differs from the truth's; ``lr_swap`` is the % of lateral
-vertices that landed nearer their mirror image.
+vertices that landed nearer their mirror image. ``seconds`` is the method's wall
+time; ``peak_MiB`` its peak resident memory growth, read from the kernel's
+high-water mark (:class:`~workbench.experiments.memory.PeakMemory`), which costs
+no time: ``tracemalloc``, used before 2026-12-19, hooked every Python allocation
+and made our pipeline about 30 % slower (and saw no native memory).
 """
 
 from __future__ import annotations
 
+import os
 import time
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +46,7 @@ from ..errors import WorkbenchError
 from ..metrics import correspondence_errors, cumulative_curve, flipped_triangles, left_right_swaps
 from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
+from .memory import PeakMemory
 
 __all__ = ["truth_landmarks", "peer_correspondence", "run_pair", "run_benchmark", "METHODS", "POSED_METHODS"]
 
@@ -132,30 +137,28 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
     lateral = pair.source.V[:, 0] - np.median(pair.source.V[:, 0])
     aligned = Alignment(cache=False).run(pair.source, pair.target, lm).aligned
     for method in methods:
-        tracemalloc.start()
-        t1 = time.perf_counter()
         per_stage = {}
-        if method in ("workbench", "workbench_unposed"):
-            # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs,
-            # each posed only where the pose differs clearly
-            weight = automatic_params() if landmarks == "auto" else {}
-            if method == "workbench_unposed":
-                weight["pose"] = "none"
-            res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
-            X = res.new_source.V
-            per_stage = {f"s_{k.split(' ')[0]}": v for k, v in stage_seconds(res.timings).items()}
-        else:
-            X = peer_correspondence(method, pair.target, pair.height, lm, aligned)
-        seconds = time.perf_counter() - t1
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
+        with PeakMemory() as peak:
+            t1 = time.perf_counter()
+            if method in ("workbench", "workbench_unposed"):
+                # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs,
+                # each posed only where the pose differs clearly
+                weight = automatic_params() if landmarks == "auto" else {}
+                if method == "workbench_unposed":
+                    weight["pose"] = "none"
+                res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
+                X = res.new_source.V
+                per_stage = {f"s_{k.split(' ')[0]}": v for k, v in stage_seconds(res.timings).items()}
+            else:
+                X = peer_correspondence(method, pair.target, pair.height, lm, aligned)
+            seconds = time.perf_counter() - t1
         err = correspondence_errors(X, pair.truth, pair.height)
         held_err = 100 * np.linalg.norm(at_held(X) - at_held(pair.truth), axis=1).mean() / pair.height
         rows.append({
             "pair": pair.name, "landmarks": landmarks, "method": method,
             "source_vertices": pair.source.n_vertices, "target_vertices": pair.target.n_vertices,
             "n_landmarks": len(lm), "seconds": seconds, "s_landmarks_found": t_landmarks, **per_stage,
-            "peak_MiB": peak / 2**20, "mean_%": err["mean"], "p95_%": err["p95"], "max_%": err["max"],
+            "peak_MiB": peak.peak_kib / 1024, "memory_method": peak.method, "mean_%": err["mean"], "p95_%": err["p95"], "max_%": err["max"],
             "heldout_%": held_err, "flipped": flipped_triangles(pair.truth, X, pair.source.F),
             "lr_swap_%": left_right_swaps(X, pair.truth, lateral),
         })
@@ -195,6 +198,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     posed_pairs = [correspondence_pair(p.name.split("/")[0], remesh="decimate", seed=seed + k, pose=pose)
                    for pose in poses for k, p in enumerate(q for q in pairs if "/decimate" in q.name)]
     rows, posed_rows, curves = [], [], {}
+    started, t_start, load_start = time.strftime("%Y-%m-%d %H:%M:%S"), time.perf_counter(), os.getloadavg()
     jobs = [(p, m, methods, rows) for p in pairs for m in landmark_modes]
     jobs += [(p, m, posed_methods, posed_rows) for p in posed_pairs for m in landmark_modes]
     for pair, mode, which, into in tqdm(jobs, desc="correspondence benchmark", disable=not progress):
@@ -202,6 +206,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
         into += r
         if into is rows:
             curves[(pair.name, mode)] = c
+    elapsed, load_end = time.perf_counter() - t_start, os.getloadavg()
     df = pd.DataFrame(rows)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -214,7 +219,12 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     with atomic_write(out / "correspondence.md") as fh:
         fh.write("# Correspondence benchmark\n\nMakeHuman default body (13380 vertices) -> shape variants, "
                  "remeshed and moved; errors in % of the target's height against the true positions.\n"
-                 "Command: `workbench experiments correspondence`.\n\n## Every run\n\n")
+                 "Command: `workbench experiments correspondence`.\n\n"
+                 f"Started {started}; took {elapsed / 60:.1f} min. Load average (1, 5, 15 min) at the start "
+                 f"({', '.join(f'{x:.2f}' for x in load_start)}), at the end ({', '.join(f'{x:.2f}' for x in load_end)}). "
+                 "`seconds`: the method's wall time alone (one run, the stage cache off); `peak_MiB`: its "
+                 "peak resident memory growth (the kernel's high-water mark, `memory_method` in the CSV), "
+                 "which costs no time, unlike tracemalloc.\n\n## Every run\n\n")
         fh.write(_markdown(df))
         fh.write("\n## Medians over pairs\n\n")
         fh.write(_markdown(_medians(df)))

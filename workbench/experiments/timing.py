@@ -61,6 +61,7 @@ import pandas as pd
 from .._files import atomic_write
 from ..errors import WorkbenchError
 from ..model import Character, Landmarks, Mesh
+from .memory import PeakMemory
 
 __all__ = [
     "SIZES", "STAGES", "CORRESPONDENCE_STAGES", "TRANSFER_STAGES", "PEERS", "TimingCase",
@@ -310,58 +311,6 @@ def _cached_case(size: int, target_shape: str, target_fraction: float, n_landmar
 
 
 # ------------------------------------------------------------------ measuring
-def _status_kib(key: str) -> int | None:
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith(key + ":"):
-                    return int(line.split()[1])
-    except OSError:
-        return None
-    return None
-
-
-def _malloc_trim() -> None:
-    """glibc's ``malloc_trim(0)``: return free heap pages to the system (no-op elsewhere)."""
-    try:
-        import ctypes
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):
-        pass
-
-
-class _Peak:
-    """Peak resident memory of a block of code (see the module docstring)."""
-
-    def __enter__(self):
-        import gc
-        import resource
-
-        gc.collect()
-        _malloc_trim()                         # freed heap back to the system: re-used pages would hide
-        self.method = "ru_maxrss"
-        try:
-            with open("/proc/self/clear_refs", "w") as fh:
-                fh.write("5")
-            if _status_kib("VmHWM") is not None:
-                self.method = "VmHWM"
-        except OSError:
-            pass
-        self.rss0 = _status_kib("VmRSS") or 0
-        self.maxrss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        return self
-
-    def __exit__(self, *exc):
-        import resource
-
-        if self.method == "VmHWM":
-            self.peak_kib = max(0, (_status_kib("VmHWM") or 0) - self.rss0)
-        else:
-            self.peak_kib = max(0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - self.maxrss0)
-        self.rss_before_kib = self.rss0
-        return False
-
-
 class _Probe:
     """Counts and times factorisations and closest-point queries, by the module that called them.
 
@@ -543,7 +492,7 @@ def run_case(case: TimingCase, *, solver: str = "lbfgs", what: str = "transfer")
         raise WorkbenchError(f"timing: what must be 'transfer' or 'correspondence', got {what!r}")
     params = {"fairing": {"solver": solver}, "fitting": {"solver": solver}}
     load1 = os.getloadavg()[0]
-    with _Peak() as peak, _Probe() as probe:
+    with PeakMemory() as peak, _Probe() as probe:
         t0 = time.perf_counter()
         if what == "transfer":
             res = TransferPipeline(cache=False, **params).run(case.source, case.target, case.landmarks)
@@ -597,7 +546,7 @@ def _run_peer(spec: tuple, peer: str) -> dict:
     case = _cached_case(*spec)
     pair = case.pair
     aligned = Alignment(cache=False).run(pair.source, pair.target, case.landmarks).aligned
-    with _Peak() as peak:
+    with PeakMemory() as peak:
         t0 = time.perf_counter()
         X = peer_correspondence(peer, pair.target, pair.height, case.landmarks, aligned)
         seconds = time.perf_counter() - t0
