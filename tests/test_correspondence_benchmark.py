@@ -11,22 +11,26 @@ pytestmark = pytest.mark.assets
 
 def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     df = bench.run_benchmark(out=tmp_path, methods=("workbench", "closest"), landmark_modes=("truth",),
-                             shapes=("child",), remeshes=("decimate",), poses=(), progress=False)
+                             shapes=("child",), remeshes=("decimate",), poses=(), progress=False, repeats=2)
     csv = pd.read_csv(tmp_path / "correspondence.csv")
     assert list(csv.method) == ["workbench", "closest"] and list(df.method) == list(csv.method)
     assert (csv.seconds > 0).all() and (csv.peak_MiB >= 0).all()
-    assert set(csv.memory_method) <= {"VmHWM", "ru_maxrss"}
+    assert set(csv.memory_method) <= {"VmHWM", "ru_maxrss"} and (csv.repeats == 2).all()
+    assert (csv.seconds_min <= csv.seconds).all() and (csv.seconds <= csv.seconds_max).all()
     ours, closest = csv.set_index("method").loc["workbench"], csv.set_index("method").loc["closest"]
     # the fit beats closest point by far on the child (0.11 against 1.04 % mean on the full benchmark)
     assert ours["mean_%"] < 0.3 < closest["mean_%"] and ours["p95_%"] < closest["p95_%"]
     assert ours["s_fitting"] > 0 and ours.n_landmarks == 60 and ours["lr_swap_%"] == 0
     text = (tmp_path / "correspondence.md").read_text()
-    assert "Started " in text and "Load average" in text and "| child/decimate-0.4 | truth | workbench |" in text
+    assert "Started " in text and "Load average" in text and "median of 2 runs" in text and "correspondence --repeats 2`" in text and "| child/decimate-0.4 | truth | workbench |" in text
     assert (tmp_path / "correspondence_cumulative.png").stat().st_size > 0
     assert not (tmp_path / "correspondence_posed.csv").exists()
 
 
-def test_an_unknown_pose_is_refused_before_any_work(tmp_path):
+def test_an_unknown_pose_or_a_bad_repeat_count_is_refused_before_any_work(tmp_path):
     with pytest.raises(WorkbenchError, match="poses must be among"):
         bench.run_benchmark(out=tmp_path, poses=("handstand",), progress=False)
+    for bad in (0, 1.5, True):
+        with pytest.raises(WorkbenchError, match="repeats must be a positive integer"):
+            bench.run_benchmark(out=tmp_path, repeats=bad, progress=False)
     assert not any(tmp_path.iterdir())

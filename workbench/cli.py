@@ -8,7 +8,7 @@
 ``workbench assets fetch``         download and unpack the MakeHuman assets into the cache
 ``workbench assets export makehuman --rig NAME --motion NAME [--shape k=v,...] --out DIR``
                                    write DIR/character.{dae,bvh,obj} for other tools
-``workbench experiments correspondence [--out reports] [--methods ...] [--landmarks truth auto]``
+``workbench experiments correspondence [--out reports] [--methods ...] [--landmarks truth auto] [--repeats N]``
                                    the correspondence benchmark: tables and plots in reports/
 ``workbench experiments transfer [--out reports] [--skin ...] [--orientation fit none]``
                                    skeleton, skin and motion against the variants' true rigs
@@ -201,7 +201,8 @@ def _cmd_experiments(args) -> int:
 
     df = bench.run_benchmark(out=args.out, methods=tuple(args.methods), landmark_modes=tuple(args.landmarks),
                              shapes=tuple(args.shapes) if args.shapes else None, remeshes=tuple(args.remesh),
-                             n_landmarks=args.n_landmarks, seed=args.seed, poses=tuple(args.poses))
+                             n_landmarks=args.n_landmarks, seed=args.seed, poses=tuple(args.poses),
+                             repeats=args.repeats)
     cols = ["pair", "landmarks", "method", "seconds", "mean_%", "p95_%", "max_%"]
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     posed = ", correspondence_posed.csv" if args.poses else ""
@@ -310,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="also targets in these poses (default: tpose; none with a bare --poses)")
     corr.add_argument("--n-landmarks", type=int, default=60)
     corr.add_argument("--seed", type=int, default=0)
+    corr.add_argument("--repeats", type=int, default=1,
+                      help="time every method this many times per pair, interleaved; seconds are medians (default 1)")
     corr.set_defaults(func=_cmd_experiments)
     from .experiments.transfer import ORIENTATIONS, SKIN_METHODS
     trb = esub.add_parser("transfer", help="skeleton, skin and motion against the variants' true rigs")

@@ -113,12 +113,43 @@ def peer_correspondence(method: str, target: Mesh, height: float, lm: Landmarks,
     return np.asarray(out) / s + c
 
 
-def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_landmarks: int = 60,
-             held_every: int = 6, seed: int = 0, cache: bool = False) -> tuple[list, dict]:
-    """Run every method on one pair; returns table rows and the per-vertex errors per method."""
+def _run_method(method: str, pair: CorrespondencePair, landmarks: str, lm: Landmarks, aligned: Mesh,
+                cache: bool) -> tuple[np.ndarray, float, dict, PeakMemory]:
+    """One timed run of `method`: new source positions, wall seconds, our stages' seconds, memory."""
     from ..pipeline import automatic_params, correspond, stage_seconds
+
+    per_stage = {}
+    with PeakMemory() as peak:
+        t1 = time.perf_counter()
+        if method in ("workbench", "workbench_unposed"):
+            # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs,
+            # each posed only where the pose differs clearly
+            weight = automatic_params() if landmarks == "auto" else {}
+            if method == "workbench_unposed":
+                weight["pose"] = "none"
+            res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
+            X = res.new_source.V
+            per_stage = {f"s_{k.split(' ')[0]}": v for k, v in stage_seconds(res.timings).items()}
+        else:
+            X = peer_correspondence(method, pair.target, pair.height, lm, aligned)
+        seconds = time.perf_counter() - t1
+    return X, seconds, per_stage, peak
+
+
+def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_landmarks: int = 60,
+             held_every: int = 6, seed: int = 0, cache: bool = False, repeats: int = 1) -> tuple[list, dict]:
+    """Run every method on one pair; returns table rows and the per-vertex errors per method.
+
+    With ``repeats > 1`` the methods run that many times, interleaved (every method once,
+    then again), so that a slow spell of a shared machine falls on all of them alike;
+    ``seconds`` (and our stages' ``s_*``) are the medians, ``seconds_min`` /
+    ``seconds_max`` the spread, ``peak_MiB`` the largest. Every method is deterministic,
+    so the errors are those of the first run; a repeat that gives other positions is an error.
+    """
     from ..stages.alignment import Alignment
 
+    if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
+        raise WorkbenchError(f"correspondence benchmark: repeats must be a positive integer, got {repeats!r}")
     n_total = int(round(n_landmarks * held_every / (held_every - 1)))
     t0 = time.perf_counter()
     if landmarks == "truth":
@@ -136,34 +167,39 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
     rows, curves = [], {}
     lateral = pair.source.V[:, 0] - np.median(pair.source.V[:, 0])
     aligned = Alignment(cache=False).run(pair.source, pair.target, lm).aligned
+    runs = {m: [] for m in methods}
+    for _ in range(int(repeats)):
+        for method in methods:
+            runs[method].append(_run_method(method, pair, landmarks, lm, aligned, cache))
     for method in methods:
-        per_stage = {}
-        with PeakMemory() as peak:
-            t1 = time.perf_counter()
-            if method in ("workbench", "workbench_unposed"):
-                # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs,
-                # each posed only where the pose differs clearly
-                weight = automatic_params() if landmarks == "auto" else {}
-                if method == "workbench_unposed":
-                    weight["pose"] = "none"
-                res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
-                X = res.new_source.V
-                per_stage = {f"s_{k.split(' ')[0]}": v for k, v in stage_seconds(res.timings).items()}
-            else:
-                X = peer_correspondence(method, pair.target, pair.height, lm, aligned)
-            seconds = time.perf_counter() - t1
+        X = runs[method][0][0]
+        for k, (Xk, *_rest) in enumerate(runs[method][1:], start=2):
+            if not np.allclose(Xk, X, rtol=0.0, atol=1e-9 * pair.height):
+                raise WorkbenchError(f"correspondence benchmark: {method} on {pair.name} gave other positions "
+                                     f"in run {k} of {repeats} (largest change {np.abs(Xk - X).max():.3g})")
+        seconds = np.array([r[1] for r in runs[method]])
+        per_stage = {k: float(np.median([r[2][k] for r in runs[method]])) for k in runs[method][0][2]}
+        peak = max((r[3] for r in runs[method]), key=lambda q: q.peak_kib)
         err = correspondence_errors(X, pair.truth, pair.height)
         held_err = 100 * np.linalg.norm(at_held(X) - at_held(pair.truth), axis=1).mean() / pair.height
         rows.append({
             "pair": pair.name, "landmarks": landmarks, "method": method,
             "source_vertices": pair.source.n_vertices, "target_vertices": pair.target.n_vertices,
-            "n_landmarks": len(lm), "seconds": seconds, "s_landmarks_found": t_landmarks, **per_stage,
-            "peak_MiB": peak.peak_kib / 1024, "memory_method": peak.method, "mean_%": err["mean"], "p95_%": err["p95"], "max_%": err["max"],
-            "heldout_%": held_err, "flipped": flipped_triangles(pair.truth, X, pair.source.F),
+            "n_landmarks": len(lm), "seconds": float(np.median(seconds)), "seconds_min": float(seconds.min()),
+            "seconds_max": float(seconds.max()), "repeats": int(repeats), "s_landmarks_found": t_landmarks, **per_stage,
+            "peak_MiB": peak.peak_kib / 1024, "memory_method": peak.method, "mean_%": err["mean"], "p95_%": err["p95"],
+            "max_%": err["max"], "heldout_%": held_err, "flipped": flipped_triangles(pair.truth, X, pair.source.F),
             "lr_swap_%": left_right_swaps(X, pair.truth, lateral),
         })
         curves[method] = cumulative_curve(err["per_vertex"], THRESHOLDS)
     return rows, curves
+
+
+def _runs_text(repeats: int) -> str:
+    if repeats == 1:
+        return "one run"
+    return (f"median of {repeats} runs, the methods interleaved; the spread is in the CSV's "
+            "`seconds_min` and `seconds_max`")
 
 
 def _markdown(df: pd.DataFrame) -> str:
@@ -179,12 +215,14 @@ def _medians(df: pd.DataFrame) -> pd.DataFrame:
 
 def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_modes=("truth", "auto"),
                   shapes=None, remeshes=("decimate", "topology"), n_landmarks: int = 60, seed: int = 0,
-                  poses=("tpose",), posed_methods=POSED_METHODS, progress: bool = True) -> pd.DataFrame:
+                  poses=("tpose",), posed_methods=POSED_METHODS, progress: bool = True,
+                  repeats: int = 1) -> pd.DataFrame:
     """Run the benchmark and write ``correspondence.{csv,md}`` and the cumulative-error plot into `out`.
 
     `poses` (default ``("tpose",)``; empty for none) adds the posed-target table
     ``correspondence_posed.csv``: every shape, decimated, in each pose, with `posed_methods`.
-    Returns the main table.
+    `repeats` (default 1) times every method that many times on each pair, interleaved
+    (:func:`run_pair`), and reports the median seconds. Returns the main table.
     """
     from tqdm import tqdm
 
@@ -193,6 +231,8 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     for pose in poses:
         if pose not in POSES or pose == "rest":
             raise WorkbenchError(f"correspondence benchmark: poses must be among {POSES[1:]}, got {pose!r}")
+    if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
+        raise WorkbenchError(f"correspondence benchmark: repeats must be a positive integer, got {repeats!r}")
     kw = {} if shapes is None else {"shapes": shapes}
     pairs = correspondence_pairs(remeshes=remeshes, seed=seed, **kw)
     posed_pairs = [correspondence_pair(p.name.split("/")[0], remesh="decimate", seed=seed + k, pose=pose)
@@ -202,7 +242,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     jobs = [(p, m, methods, rows) for p in pairs for m in landmark_modes]
     jobs += [(p, m, posed_methods, posed_rows) for p in posed_pairs for m in landmark_modes]
     for pair, mode, which, into in tqdm(jobs, desc="correspondence benchmark", disable=not progress):
-        r, c = run_pair(pair, mode, which, n_landmarks=n_landmarks, seed=seed)
+        r, c = run_pair(pair, mode, which, n_landmarks=n_landmarks, seed=seed, repeats=repeats)
         into += r
         if into is rows:
             curves[(pair.name, mode)] = c
@@ -219,10 +259,10 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     with atomic_write(out / "correspondence.md") as fh:
         fh.write("# Correspondence benchmark\n\nMakeHuman default body (13380 vertices) -> shape variants, "
                  "remeshed and moved; errors in % of the target's height against the true positions.\n"
-                 "Command: `workbench experiments correspondence`.\n\n"
+                 f"Command: `workbench experiments correspondence{f' --repeats {repeats}' if repeats > 1 else ''}`.\n\n"
                  f"Started {started}; took {elapsed / 60:.1f} min. Load average (1, 5, 15 min) at the start "
                  f"({', '.join(f'{x:.2f}' for x in load_start)}), at the end ({', '.join(f'{x:.2f}' for x in load_end)}). "
-                 "`seconds`: the method's wall time alone (one run, the stage cache off); `peak_MiB`: its "
+                 f"`seconds`: the method's wall time alone, the stage cache off ({_runs_text(repeats)}); `peak_MiB`: its "
                  "peak resident memory growth (the kernel's high-water mark, `memory_method` in the CSV), "
                  "which costs no time, unlike tracemalloc.\n\n## Every run\n\n")
         fh.write(_markdown(df))
