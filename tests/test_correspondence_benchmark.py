@@ -22,7 +22,9 @@ def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     assert ours["mean_%"] < 0.3 < closest["mean_%"] and ours["p95_%"] < closest["p95_%"]
     assert ours["s_fitting"] > 0 and ours.n_landmarks == 60 and ours["lr_swap_%"] == 0
     text = (tmp_path / "correspondence.md").read_text()
-    assert "Started " in text and "Load average" in text and "median of 2 runs" in text and "correspondence --repeats 2`" in text and "| child/decimate-0.4 | truth | workbench |" in text
+    assert "Started " in text and "Load average" in text and "median of 2 runs" in text
+    assert "`workbench experiments correspondence --repeats 2`" in text
+    assert "| child/decimate-0.4 | truth | workbench |" in text
     assert (tmp_path / "correspondence_cumulative.png").stat().st_size > 0
     assert not (tmp_path / "correspondence_posed.csv").exists()
 

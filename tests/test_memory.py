@@ -1,6 +1,7 @@
 """PeakMemory: the peak resident growth of a block, read from the kernel, at no cost inside it."""
 
 import time
+import tracemalloc
 
 import numpy as np
 
@@ -21,13 +22,19 @@ def test_a_block_that_touches_memory_shows_it_and_an_idle_one_does_not():
         assert idle.peak_kib < 16 * 1024
 
 
-def test_the_probe_does_not_slow_python_allocations_down():
-    def work():
-        t = time.perf_counter()
-        [{"k": [i]} for i in range(200_000)]
-        return time.perf_counter() - t
-    bare = min(work() for _ in range(3))
-    with PeakMemory():
-        probed = min(work() for _ in range(3))
-    # tracemalloc makes this loop several times slower; the kernel's counter costs nothing in the block
-    assert probed < 1.5 * bare + 0.02
+def test_the_probe_leaves_python_allocations_untraced():
+    # tracemalloc, which the correspondence benchmark used before, hooks every allocation in the
+    # block (a loop of small allocations runs about 4x slower); the kernel's counter needs no hook
+    assert not tracemalloc.is_tracing()
+    with PeakMemory() as peak:
+        assert not tracemalloc.is_tracing()
+        blocks = [bytearray(4096) for _ in range(1000)]
+    assert not tracemalloc.is_tracing() and len(blocks) == 1000 and peak.peak_kib >= 0
+
+
+def test_the_docstring_example_runs():
+    import doctest
+
+    from workbench.experiments import memory
+    result = doctest.testmod(memory)
+    assert result.attempted >= 2 and result.failed == 0

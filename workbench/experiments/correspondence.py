@@ -113,6 +113,12 @@ def peer_correspondence(method: str, target: Mesh, height: float, lm: Landmarks,
     return np.asarray(out) / s + c
 
 
+def _check_repeats(repeats) -> int:
+    if isinstance(repeats, bool) or not isinstance(repeats, (int, np.integer)) or repeats < 1:
+        raise WorkbenchError(f"correspondence benchmark: repeats must be a positive integer, got {repeats!r}")
+    return int(repeats)
+
+
 def _run_method(method: str, pair: CorrespondencePair, landmarks: str, lm: Landmarks, aligned: Mesh,
                 cache: bool) -> tuple[np.ndarray, float, dict, PeakMemory]:
     """One timed run of `method`: new source positions, wall seconds, our stages' seconds, memory."""
@@ -148,8 +154,7 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
     """
     from ..stages.alignment import Alignment
 
-    if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
-        raise WorkbenchError(f"correspondence benchmark: repeats must be a positive integer, got {repeats!r}")
+    repeats = _check_repeats(repeats)
     n_total = int(round(n_landmarks * held_every / (held_every - 1)))
     t0 = time.perf_counter()
     if landmarks == "truth":
@@ -168,7 +173,7 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
     lateral = pair.source.V[:, 0] - np.median(pair.source.V[:, 0])
     aligned = Alignment(cache=False).run(pair.source, pair.target, lm).aligned
     runs = {m: [] for m in methods}
-    for _ in range(int(repeats)):
+    for _ in range(repeats):
         for method in methods:
             runs[method].append(_run_method(method, pair, landmarks, lm, aligned, cache))
     for method in methods:
@@ -231,8 +236,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     for pose in poses:
         if pose not in POSES or pose == "rest":
             raise WorkbenchError(f"correspondence benchmark: poses must be among {POSES[1:]}, got {pose!r}")
-    if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
-        raise WorkbenchError(f"correspondence benchmark: repeats must be a positive integer, got {repeats!r}")
+    repeats = _check_repeats(repeats)
     kw = {} if shapes is None else {"shapes": shapes}
     pairs = correspondence_pairs(remeshes=remeshes, seed=seed, **kw)
     posed_pairs = [correspondence_pair(p.name.split("/")[0], remesh="decimate", seed=seed + k, pose=pose)
