@@ -121,6 +121,25 @@ def test_weights_are_normalised_and_checked():
         joint_coefficients(V[:, :2], J, w)
     with pytest.raises(WorkbenchError, match="expected V"):
         joint_coefficients(V, J, w[:-1])
+    for solver in ("direct", "lbfgs"):
+        with pytest.raises(WorkbenchError, match="'hand'.*non-finite"):
+            joint_coefficients(V, np.array([np.nan, 0.0, 0.0]), w, solver=solver, joint="hand")
+        with pytest.raises(WorkbenchError, match="expected J"):
+            joint_coefficients(V, J[:2], w, solver=solver)
+
+
+def test_an_ill_conditioned_lbfgs_solve_ends_at_the_minimum_or_raises_workbench_error():
+    # w2 = 1e12: condition ~1e12; nlopt's line search gives up at round-off (on some CPUs
+    # as its generic FAILURE, which nlopt 2.11 raises as its own exception class, not
+    # RuntimeError): the best point is accepted when the gradient has dropped, else an error
+    V, J, w = _problem(4)
+    try:
+        c, n = joint_coefficients(V, J, w, w2=1e12, solver="lbfgs", joint="hip")
+    except WorkbenchError as exc:
+        assert "'hip'" in str(exc)
+    else:
+        c_d, _ = joint_coefficients(V, J, w, w2=1e12, solver="direct")
+        assert n > 0 and np.abs(c - c_d).max() <= 1e-6 * np.abs(c_d).max()
 
 
 # ------------------------------------------------------------------------------------ Kabsch

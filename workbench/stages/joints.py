@@ -194,43 +194,18 @@ def _direct(V: np.ndarray, J: np.ndarray, w: np.ndarray, w1: float, w2: float, w
 
 def _lbfgs(V: np.ndarray, J: np.ndarray, w: np.ndarray, w1: float, w2: float, w3: float, tol: float,
            joint: str) -> tuple[np.ndarray, int]:
-    import nlopt
+    """nlopt's L-BFGS on the joint energy from the skin weights, through :func:`solvers.minimize_lbfgs`
+    (its handling of nlopt's stop codes: a line search that gives up at round-off near the minimum
+    is accepted, any other failure is a WorkbenchError naming the joint and the iteration)."""
+    from .. import solvers
 
-    count = [0]
-    bad = []
-    best = [np.inf, None]
+    def value_and_gradient(X):
+        E, g = joint_energy(X[:, 0], V, J, w, w1=w1, w2=w2, w3=w3)
+        return E, g[:, None]
 
-    def f(x, grad):
-        count[0] += 1
-        E, g = joint_energy(x, V, J, w, w1=w1, w2=w2, w3=w3)
-        if not np.isfinite(E) or not np.all(np.isfinite(g)):
-            bad.append(count[0])
-            raise nlopt.ForcedStop
-        if E < best[0]:
-            best[0], best[1] = E, np.array(x)
-        if grad.size:
-            grad[:] = g
-        return E
-
-    opt = nlopt.opt(nlopt.LD_LBFGS, len(w))
-    opt.set_min_objective(f)
-    opt.set_ftol_rel(tol)
-    opt.set_ftol_abs(1e-30)
-    opt.set_maxeval(2000)
-    try:
-        c = opt.optimize(np.array(w, dtype=np.float64))
-    except nlopt.RoundoffLimited:           # the line search hit round-off: keep the best point seen
-        c = best[1]
-        if c is None:
-            raise WorkbenchError(f"joint placement: L-BFGS stopped by roundoff for joint {joint!r} "
-                                 f"at evaluation {count[0]}") from None
-    except nlopt.ForcedStop:
-        raise WorkbenchError(f"joint placement: non-finite energy for joint {joint!r} "
-                             f"at evaluation {bad[0] if bad else count[0]}") from None
-    except (RuntimeError, ValueError) as e:
-        raise WorkbenchError(f"joint placement: L-BFGS failed for joint {joint!r} at evaluation {count[0]}: {e}") \
-            from None
-    return np.asarray(c, dtype=np.float64), count[0]
+    c, info = solvers.minimize_lbfgs(value_and_gradient, w[:, None], ftol_rel=tol, maxeval=2000,
+                                     stage=f"joint placement (joint {joint!r})")
+    return c[:, 0], info.evaluations
 
 
 def joint_coefficients(V, J, w, *, w1: float = 1.0, w2: float = 1e-4, w3: float = 1.0,
@@ -271,6 +246,11 @@ def joint_coefficients(V, J, w, *, w1: float = 1.0, w2: float = 1e-4, w3: float 
     if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0 or w.shape != (len(V),):
         raise WorkbenchError(f"joint placement: joint {joint!r}: expected V (k, 3) and w (k,), "
                              f"got {V.shape} and {w.shape}")
+    J = np.asarray(J, dtype=np.float64)
+    if J.shape != (3,):
+        raise WorkbenchError(f"joint placement: joint {joint!r}: expected J (3,), got {J.shape}")
+    if not (np.all(np.isfinite(V)) and np.all(np.isfinite(J)) and np.all(np.isfinite(w))):
+        raise WorkbenchError(f"joint placement: joint {joint!r}: non-finite vertices, joint or weights")
     if w.sum() <= 0 or w.min() < 0:
         raise WorkbenchError(f"joint placement: joint {joint!r}: weights must be non-negative with a positive sum")
     w = w / w.sum()
