@@ -14,12 +14,14 @@ unless the block exceeds the process's earlier peak); ``method`` says which.
 
 from __future__ import annotations
 
-__all__ = ["PeakMemory"]
+__all__ = ["PeakMemory", "proc_kib"]
 
 
-def _status_kib(key: str) -> int | None:
+def proc_kib(key: str, path: str = "/proc/self/status") -> int | None:
+    """A ``key: value kB`` field of a ``/proc`` file (``VmHWM``, ``VmRSS``; ``MemAvailable`` of
+    ``/proc/meminfo``) in KiB, None where the file or the field is missing."""
     try:
-        with open("/proc/self/status") as fh:
+        with open(path) as fh:
             for line in fh:
                 if line.startswith(key + ":"):
                     return int(line.split()[1])
@@ -68,11 +70,11 @@ class PeakMemory:
         try:
             with open("/proc/self/clear_refs", "w") as fh:
                 fh.write("5")
-            if _status_kib("VmHWM") is not None:
+            if proc_kib("VmHWM") is not None:
                 self.method = "VmHWM"
         except OSError:
             pass
-        self.rss0 = _status_kib("VmRSS") or 0
+        self.rss0 = proc_kib("VmRSS") or 0
         self.maxrss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         return self
 
@@ -80,7 +82,7 @@ class PeakMemory:
         import resource
 
         if self.method == "VmHWM":
-            self.peak_kib = max(0, (_status_kib("VmHWM") or 0) - self.rss0)
+            self.peak_kib = max(0, (proc_kib("VmHWM") or 0) - self.rss0)
         else:
             self.peak_kib = max(0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - self.maxrss0)
         self.rss_before_kib = self.rss0

@@ -61,7 +61,7 @@ import pandas as pd
 from .._files import atomic_write
 from ..errors import WorkbenchError
 from ..model import Character, Landmarks, Mesh
-from .memory import PeakMemory
+from .memory import PeakMemory, proc_kib
 
 __all__ = [
     "SIZES", "STAGES", "CORRESPONDENCE_STAGES", "TRANSFER_STAGES", "PEERS", "TimingCase",
@@ -1058,14 +1058,7 @@ class _Report:
 
 def _meminfo_kib(key: str) -> int | None:
     """A ``/proc/meminfo`` field in KiB (``"MemTotal"``, ``"MemAvailable"``), None where there is none."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith(key + ":"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return None
+    return proc_kib(key, "/proc/meminfo")
 
 
 def _mem_available_mib() -> float:
