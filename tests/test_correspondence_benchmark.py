@@ -27,6 +27,28 @@ def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     assert "| child/decimate-0.4 | truth | workbench |" in text
     assert (tmp_path / "correspondence_cumulative.png").stat().st_size > 0
     assert not (tmp_path / "correspondence_posed.csv").exists()
+    # every method's errors per body part of the source; the parts' sums add up to the mean
+    parts = pd.read_csv(tmp_path / "correspondence_parts.csv")
+    assert set(parts.method) == {"workbench", "closest"} and parts.part.nunique() == 14
+    for method, g in parts.groupby("method"):
+        assert g.vertices.sum() == 13380
+        assert g["sum_%"].sum() / 13380 == pytest.approx(csv.set_index("method").loc[method, "mean_%"])
+    assert "## Where the error lies" not in text               # it needs both kinds of landmarks
+
+
+def test_the_where_table_splits_the_automatic_landmarks_excess_by_region():
+    rows = []
+    for mode, legs in (("truth", 0.1), ("auto", 0.4)):       # only the legs differ: 0.3 more on 100 vertices
+        for part, mean in (("head", 0.05), ("trunk", 0.1), ("L upper arm", 0.1), ("L hand", 0.1),
+                           ("L thigh", legs), ("R shin", legs), ("L foot", 0.1)):
+            rows.append({"pair": "p", "landmarks": mode, "method": "workbench", "part": part, "vertices": 50,
+                         "mean_%": mean, "p95_%": mean, "sum_%": 50 * mean})
+    text = bench._where_table(pd.DataFrame(rows))
+    head, _, row = text.strip().splitlines()
+    cells = dict(zip([c.strip() for c in head.strip("|").split("|")], [c.strip() for c in row.strip("|").split("|")]))
+    assert cells["legs truth / auto"] == "0.100 / 0.400" and cells["legs share"] == "100 %"
+    assert cells["arms share"] == "0 %" and cells["head truth / auto"] == "0.050 / 0.050"
+    assert bench._where_table(pd.DataFrame(rows[:7])) == ""  # truth only: nothing to split
 
 
 def test_an_unknown_pose_or_a_bad_repeat_count_is_refused_before_any_work(tmp_path):

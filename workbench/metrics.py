@@ -6,8 +6,8 @@ import numpy as np
 
 from .errors import WorkbenchError
 
-__all__ = ["correspondence_errors", "cumulative_curve", "flipped_triangles", "left_right_swaps", "label_agreement",
-           "weight_errors"]
+__all__ = ["correspondence_errors", "errors_by_label", "cumulative_curve", "flipped_triangles", "left_right_swaps",
+           "label_agreement", "weight_errors"]
 
 
 def correspondence_errors(X: np.ndarray, truth: np.ndarray, height: float) -> dict:
@@ -25,6 +25,45 @@ def correspondence_errors(X: np.ndarray, truth: np.ndarray, height: float) -> di
         raise WorkbenchError(f"correspondence_errors: height must be positive, got {height}")
     e = 100.0 * np.linalg.norm(X - truth, axis=1) / height
     return {"mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "max": float(e.max()), "per_vertex": e}
+
+
+def errors_by_label(errors: np.ndarray, labels: np.ndarray) -> dict:
+    """Per-vertex errors summarised per label (e.g. the body part of each source vertex).
+
+    Parameters
+    ----------
+    errors : (n,) float64
+        Per-vertex errors (``correspondence_errors(...)["per_vertex"]``).
+    labels : (n,) int
+        A non-negative label per vertex.
+
+    Returns
+    -------
+    dict
+        ``label -> {"vertices": int, "mean": float, "p95": float, "sum": float}`` for
+        every label that occurs, in increasing order; ``sum`` is the labels' share of
+        the total in absolute terms, so that two methods' difference can be split by label.
+
+    Examples
+    --------
+    >>> out = errors_by_label(np.array([1.0, 3.0, 10.0]), np.array([0, 0, 2]))
+    >>> sorted(out), out[0]["mean"], out[2]["vertices"]
+    ([0, 2], 2.0, 1)
+    """
+    e = np.asarray(errors, dtype=np.float64)
+    lab = np.asarray(labels)
+    if e.ndim != 1 or lab.shape != e.shape:
+        raise WorkbenchError(f"errors_by_label: expected errors (n,) and labels (n,), got {e.shape} and {lab.shape}")
+    if not np.issubdtype(lab.dtype, np.integer) or (len(lab) and lab.min() < 0):
+        raise WorkbenchError("errors_by_label: labels must be non-negative integers")
+    if not np.all(np.isfinite(e)):
+        raise WorkbenchError("errors_by_label: errors must be finite")
+    out = {}
+    for k in np.unique(lab):
+        ek = e[lab == k]
+        out[int(k)] = {"vertices": int(len(ek)), "mean": float(ek.mean()), "p95": float(np.percentile(ek, 95)),
+                       "sum": float(ek.sum())}
+    return out
 
 
 def cumulative_curve(errors: np.ndarray, thresholds: np.ndarray) -> np.ndarray:

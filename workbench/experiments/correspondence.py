@@ -30,6 +30,12 @@ time; ``peak_MiB`` its peak resident memory growth, read from the kernel's
 high-water mark (:class:`~workbench.experiments.memory.PeakMemory`), which costs
 no time: ``tracemalloc``, used before 2026-12-19, hooked every Python allocation
 and made our pipeline about 30 % slower (and saw no native memory).
+
+``correspondence_parts.csv`` splits every method's errors by the source vertex's
+body part (:func:`source_parts`: the part with the largest skin weight of
+MakeHuman's ``cmu_mb`` rig, as in the characters table), and the Markdown's
+last section shows where our method's errors lie with true and with automatic
+landmarks, and which parts the difference between the two comes from.
 """
 
 from __future__ import annotations
@@ -43,17 +49,45 @@ import pandas as pd
 
 from .._files import atomic_write
 from ..errors import WorkbenchError
-from ..metrics import correspondence_errors, cumulative_curve, flipped_triangles, left_right_swaps
+from ..metrics import correspondence_errors, cumulative_curve, errors_by_label, flipped_triangles, left_right_swaps
 from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
 from .memory import PeakMemory
 
-__all__ = ["truth_landmarks", "peer_correspondence", "run_pair", "run_benchmark", "METHODS", "POSED_METHODS"]
+__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "run_pair", "run_benchmark", "METHODS",
+           "POSED_METHODS", "REGIONS"]
 
 METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
 #: the methods of the posed-target table (``workbench_unposed``: our pipeline with ``pose="none"``)
 POSED_METHODS = ("workbench", "workbench_unposed", "closest", "nricp_sumner")
 THRESHOLDS = np.linspace(0.0, 5.0, 101)
+#: the Markdown's body regions: fine body parts (:data:`~workbench.experiments.characters.PARTS`) merged
+REGIONS = {"head": ("head",), "trunk": ("trunk",), "arms": ("upper arm", "forearm"), "hands": ("hand",),
+           "legs": ("thigh", "shin"), "feet": ("foot",)}
+
+
+def source_parts(source: Mesh) -> np.ndarray | None:
+    """The body part of every source vertex, or None when the source is not MakeHuman's body topology.
+
+    Parameters
+    ----------
+    source : Mesh
+        ``n`` vertices; MakeHuman's 13380-vertex body in any shape.
+
+    Returns
+    -------
+    (n,) int64 or None
+        An index into :data:`~workbench.experiments.characters.PARTS`: the part
+        whose joints carry most of the vertex's skin weight in MakeHuman's ``cmu_mb``
+        rig (the weights are per base-mesh vertex, so any shape of the body has them).
+    """
+    from ..assets import makehuman as mh
+    from .characters import RIG_PARTS, part_weights
+
+    character = mh.load_character("cmu_mb")
+    if source.n_vertices != character.mesh.n_vertices or not np.array_equal(source.F, character.mesh.F):
+        return None
+    return part_weights(character, RIG_PARTS["makehuman_cmu_mb"]).argmax(axis=1)
 
 
 def _fps(V: np.ndarray, k: int, seed: int) -> np.ndarray:
@@ -143,8 +177,10 @@ def _run_method(method: str, pair: CorrespondencePair, landmarks: str, lm: Landm
 
 
 def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_landmarks: int = 60,
-             held_every: int = 6, seed: int = 0, cache: bool = False, repeats: int = 1) -> tuple[list, dict]:
-    """Run every method on one pair; returns table rows and the per-vertex errors per method.
+             held_every: int = 6, seed: int = 0, cache: bool = False, repeats: int = 1) -> tuple[list, dict, list]:
+    """Run every method on one pair; returns table rows, the cumulative error curve per method and
+    the rows of the per-body-part table (empty when the source is not MakeHuman's body, see
+    :func:`source_parts`).
 
     With ``repeats > 1`` the methods run that many times, interleaved (every method once,
     then again), so that a slow spell of a shared machine falls on all of them alike;
@@ -169,7 +205,10 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
 
     def at_held(V):                                          # the held-out source points, evaluated on V
         return np.einsum("ki,kij->kj", held_b, V[pair.source.F[held_f]])
-    rows, curves = [], {}
+    from .characters import PARTS
+
+    rows, curves, part_rows = [], {}, []
+    labels = source_parts(pair.source)
     lateral = pair.source.V[:, 0] - np.median(pair.source.V[:, 0])
     aligned = Alignment(cache=False).run(pair.source, pair.target, lm).aligned
     runs = {m: [] for m in methods}
@@ -197,7 +236,12 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
             "lr_swap_%": left_right_swaps(X, pair.truth, lateral),
         })
         curves[method] = cumulative_curve(err["per_vertex"], THRESHOLDS)
-    return rows, curves
+        if labels is not None:
+            for k, st in errors_by_label(err["per_vertex"], labels).items():
+                part_rows.append({"pair": pair.name, "landmarks": landmarks, "method": method, "part": PARTS[k],
+                                  "vertices": st["vertices"], "mean_%": st["mean"], "p95_%": st["p95"],
+                                  "sum_%": st["sum"]})
+    return rows, curves, part_rows
 
 
 def _runs_text(repeats: int) -> str:
@@ -212,6 +256,37 @@ def _markdown(df: pd.DataFrame) -> str:
             "heldout_%", "flipped", "lr_swap_%", "peak_MiB"]
     from .tables import markdown_table
     return markdown_table(df, cols)
+
+
+def _region(part: str) -> str:
+    kind = part.split(" ", 1)[1] if part[:2] in ("L ", "R ") else part
+    return next(r for r, kinds in REGIONS.items() if kind in kinds)
+
+
+def _where_table(parts: pd.DataFrame, method: str = "workbench") -> str:
+    """Markdown: per pair, `method`'s mean error per body region with true / automatic landmarks,
+    and each region's share of the difference (auto minus truth, summed over vertices)."""
+    from .tables import markdown_table
+
+    ours = parts[parts.method == method].assign(region=lambda d: d.part.map(_region))
+    rows = []
+    for pair, g in ours.groupby("pair", sort=False):
+        if set(g.landmarks) != {"truth", "auto"}:
+            continue
+        agg = g.groupby(["region", "landmarks"])[["sum_%", "vertices"]].sum()
+        excess = g[g.landmarks == "auto"]["sum_%"].sum() - g[g.landmarks == "truth"]["sum_%"].sum()
+        row = {"pair": pair}
+        for region in REGIONS:
+            t, a = (agg.loc[(region, m)] for m in ("truth", "auto"))
+            row[f"{region} truth / auto"] = f"{t['sum_%'] / t.vertices:.3f} / {a['sum_%'] / a.vertices:.3f}"
+        for region in REGIONS:
+            d = agg.loc[(region, "auto"), "sum_%"] - agg.loc[(region, "truth"), "sum_%"]
+            row[f"{region} share"] = f"{100 * d / excess:.0f} %" if excess > 0 else "-"
+        rows.append(row)
+    if not rows:
+        return ""
+    df = pd.DataFrame(rows)
+    return markdown_table(df, list(df.columns))
 
 
 def _medians(df: pd.DataFrame) -> pd.DataFrame:
@@ -241,13 +316,14 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     pairs = correspondence_pairs(remeshes=remeshes, seed=seed, **kw)
     posed_pairs = [correspondence_pair(p.name.split("/")[0], remesh="decimate", seed=seed + k, pose=pose)
                    for pose in poses for k, p in enumerate(q for q in pairs if "/decimate" in q.name)]
-    rows, posed_rows, curves = [], [], {}
+    rows, posed_rows, part_rows, curves = [], [], [], {}
     started, t_start, load_start = time.strftime("%Y-%m-%d %H:%M:%S"), time.perf_counter(), os.getloadavg()
     jobs = [(p, m, methods, rows) for p in pairs for m in landmark_modes]
     jobs += [(p, m, posed_methods, posed_rows) for p in posed_pairs for m in landmark_modes]
     for pair, mode, which, into in tqdm(jobs, desc="correspondence benchmark", disable=not progress):
-        r, c = run_pair(pair, mode, which, n_landmarks=n_landmarks, seed=seed, repeats=repeats)
+        r, c, parts = run_pair(pair, mode, which, n_landmarks=n_landmarks, seed=seed, repeats=repeats)
         into += r
+        part_rows += parts
         if into is rows:
             curves[(pair.name, mode)] = c
     elapsed, load_end = time.perf_counter() - t_start, os.getloadavg()
@@ -256,6 +332,10 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     out.mkdir(parents=True, exist_ok=True)
     with atomic_write(out / "correspondence.csv") as fh:
         df.to_csv(fh, index=False)
+    parts = pd.DataFrame(part_rows)
+    if len(parts):
+        with atomic_write(out / "correspondence_parts.csv") as fh:
+            parts.to_csv(fh, index=False)
     posed = pd.DataFrame(posed_rows)
     if len(posed):
         with atomic_write(out / "correspondence_posed.csv") as fh:
@@ -280,6 +360,14 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
             fh.write(_markdown(posed))
             fh.write("\n### Medians over pairs\n\n")
             fh.write(_markdown(_medians(posed)))
+        where = _where_table(parts) if len(parts) else ""
+        if where:
+            fh.write("\n## Where the error lies\n\nOur method's mean error per body region (each source vertex "
+                     "in the part whose `cmu_mb` joints carry most of its skin weight; arms = upper arms and "
+                     "forearms, legs = thighs and shins), with true / automatic landmarks, and each region's "
+                     "share of the difference between the two (summed over vertices; targets in the rest "
+                     "pose and in a T-pose). Every method and part is in `correspondence_parts.csv`.\n\n")
+            fh.write(where)
     _plot_curves(curves, out / "correspondence_cumulative.png")
     return df
 
