@@ -54,6 +54,8 @@ ENTRIES = (
     Entry("Correspondence", "correspondence.csv", "the same, one row per pair, landmark kind and method", _CORR),
     Entry("Correspondence", "correspondence_posed.csv", "the same methods (and ours without its posing stage) "
           "on targets in a T-pose: the source's arms are 50 deg lower than the target's", _CORR),
+    Entry("Correspondence", "correspondence_parts.csv", "every method's error per body part of the source "
+          "(14 parts of MakeHuman's cmu_mb rig), per pair and landmark kind, rest and T-posed targets", _CORR),
     Entry("Correspondence", "correspondence_cumulative.png", "% of vertices below each error, per pair and method",
           _CORR),
     Entry("Transfer", "transfer.md", "joints, bones, skin weights and deformation over the walk against the "
