@@ -206,7 +206,8 @@ def _cmd_experiments(args) -> int:
     cols = ["pair", "landmarks", "method", "seconds", "mean_%", "p95_%", "max_%"]
     print(df[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     posed = ", correspondence_posed.csv" if args.poses else ""
-    print(f"wrote {args.out}/correspondence.csv{posed}, correspondence.md, correspondence_cumulative.png")
+    print(f"wrote {args.out}/correspondence.csv{posed}, correspondence_parts.csv, correspondence.md, "
+          "correspondence_cumulative.png")
     return 0
 
 
