@@ -1,5 +1,6 @@
 """The correspondence benchmark's command writes its tables, plot and run facts (one small run)."""
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -58,3 +59,30 @@ def test_an_unknown_pose_or_a_bad_repeat_count_is_refused_before_any_work(tmp_pa
         with pytest.raises(WorkbenchError, match="repeats must be a positive integer"):
             bench.run_benchmark(out=tmp_path, repeats=bad, progress=False)
     assert not any(tmp_path.iterdir())
+
+
+def test_level_departure_is_zero_for_a_moved_copy_and_positive_where_the_truth_sinks_the_thigh():
+    from scipy.spatial.transform import Rotation
+
+    from workbench.assets import makehuman as mh
+    from workbench.experiments.characters import PARTS
+    from workbench.experiments.datasets import CorrespondencePair
+
+    source = mh.load_body_mesh(mh.Shape())
+    labels = bench.source_parts(source)
+    R = Rotation.from_euler("yxz", [40, 8, -5], degrees=True).as_matrix()
+    moved = 1.2 * source.V @ R.T + [1.0, -2.0, 0.5]
+    height = 1.2 * float(np.ptp(source.V[:, 1]))
+    copy = CorrespondencePair("copy", source, source.with_vertices(moved), moved, height)
+    assert abs(bench.level_departure(copy, labels)).max() < 1e-9
+    # sink the thighs' vertices by up to 1 % of the height, most at the middle of their height range
+    thigh = np.isin(labels, [PARTS.index("L thigh"), PARTS.index("R thigh")])
+    y = source.V[:, 1]
+    lo, hi = y[thigh].min(), y[thigh].max()
+    sink = np.where(thigh, np.sin(np.pi * (y - lo) / (hi - lo)), 0.0) * 0.01 * float(np.ptp(source.V[:, 1]))
+    V = source.V - sink[:, None] * [0.0, 1.0, 0.0]
+    sunk = CorrespondencePair("sunk", source, source.with_vertices(V), V, float(np.ptp(source.V[:, 1])))
+    dep = bench.level_departure(sunk, labels)
+    assert dep.shape == (10,) and dep[1:4].min() > 0.2 and dep.max() <= 1.0 + 1e-9 and abs(dep[-1]) < 0.05
+    with pytest.raises(WorkbenchError, match="no leg vertices"):
+        bench.level_departure(copy, np.zeros(source.n_vertices, dtype=np.int64))

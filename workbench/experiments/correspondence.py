@@ -35,7 +35,9 @@ and made our pipeline about 30 % slower (and saw no native memory).
 body part (:func:`source_parts`: the part with the largest skin weight of
 MakeHuman's ``cmu_mb`` rig, as in the characters table), and the Markdown's
 last section shows where our method's errors lie with true and with automatic
-landmarks, and which parts the difference between the two comes from.
+landmarks, which parts the difference between the two comes from, and how far
+each shape's truth is from keeping relative levels along the legs
+(:func:`level_departure`), which automatic landmarks and a smooth fit assume.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
 from .memory import PeakMemory
 
-__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "run_pair", "run_benchmark", "METHODS",
+__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark", "METHODS",
            "POSED_METHODS", "REGIONS"]
 
 METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
@@ -88,6 +90,47 @@ def source_parts(source: Mesh) -> np.ndarray | None:
     if source.n_vertices != character.mesh.n_vertices or not np.array_equal(source.F, character.mesh.F):
         return None
     return part_weights(character, RIG_PARTS["makehuman_cmu_mb"]).argmax(axis=1)
+
+
+def level_departure(pair: CorrespondencePair, labels: np.ndarray, *, bins: int = 10) -> np.ndarray:
+    """How far the true correspondence is from a map that keeps relative levels along the legs.
+
+    Each leg vertex of the source (thigh, shin or foot, both sides) has a fraction
+    ``f_s`` of the way from the legs' highest vertex to their lowest, along the
+    source's up axis (+Y, MakeHuman's), and its true position on the target a fraction
+    ``f_t`` of the same way along the target's up (the source's up turned by the best
+    similarity from the source to the truth, :func:`~workbench.geometry.similarity.similarity`).
+    A landmark rule that places points at relative levels, or a smooth stretch, makes
+    ``f_t = f_s``.
+
+    Parameters
+    ----------
+    pair : CorrespondencePair
+        A pair whose source is MakeHuman's body.
+    labels : (n,) int64
+        The source's body parts (:func:`source_parts`).
+    bins : int
+        How many equal bins of ``f_s``.
+
+    Returns
+    -------
+    (bins,) float64
+        Per bin, the mean of ``f_t - f_s`` times the legs' extent on the target, in %
+        of the target's height: how much lower (+) or higher (-) the truth puts those
+        vertices than the same fraction of the way.
+    """
+    from ..geometry.similarity import similarity
+    from .characters import PARTS
+
+    legs = np.isin(labels, [PARTS.index(f"{side} {kind}") for side in "LR" for kind in ("thigh", "shin", "foot")])
+    if not legs.any():
+        raise WorkbenchError(f"level_departure: no leg vertices in the labels of {pair.name}")
+    up = similarity(pair.source.V, pair.truth).R @ np.array([0.0, 1.0, 0.0])
+    hs, ht = pair.source.V[legs, 1], pair.truth[legs] @ up
+    fs, ft = (hs.max() - hs) / np.ptp(hs), (ht.max() - ht) / np.ptp(ht)
+    which = np.minimum((fs * bins).astype(int), bins - 1)
+    out = np.array([(ft - fs)[which == k].mean() for k in range(bins)])
+    return 100.0 * out * np.ptp(ht) / pair.height
 
 
 def _fps(V: np.ndarray, k: int, seed: int) -> np.ndarray:
@@ -368,6 +411,18 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
                      "share of the difference between the two (summed over vertices; targets in the rest "
                      "pose and in a T-pose). Every method and part is in `correspondence_parts.csv`.\n\n")
             fh.write(where)
+            shapes = {p.name.split("/")[0]: p for p in pairs}        # the truth is the shape's, whatever the remeshing
+            labels = source_parts(pairs[0].source) if pairs else None
+            if labels is not None:
+                fh.write("\nThe truth itself does not keep relative levels along the legs: per tenth of the way "
+                         "from the hip to the sole on the source, how much lower (+) the true positions lie than "
+                         "the same fraction of the way on the target, in % of its height "
+                         "(`level_departure`). Landmarks at relative levels and a smooth stretch both assume 0.\n\n")
+                dep = pd.DataFrame([{"shape": name, **{f"{k / 10:.1f}-{(k + 1) / 10:.1f}": f"{v:+.2f}"
+                                                       for k, v in enumerate(level_departure(p, labels))}}
+                                    for name, p in shapes.items()])
+                from .tables import markdown_table
+                fh.write(markdown_table(dep, list(dep.columns)))
     _plot_curves(curves, out / "correspondence_cumulative.png")
     return df
 
