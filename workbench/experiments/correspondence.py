@@ -56,8 +56,8 @@ from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
 from .memory import PeakMemory
 
-__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark", "METHODS",
-           "POSED_METHODS", "REGIONS"]
+__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark",
+           "METHODS", "POSED_METHODS", "REGIONS"]
 
 METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
 #: the methods of the posed-target table (``workbench_unposed``: our pipeline with ``pose="none"``)
@@ -350,6 +350,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     from tqdm import tqdm
 
     from .datasets import POSES, correspondence_pair
+    from .tables import markdown_table
 
     for pose in poses:
         if pose not in POSES or pose == "rest":
@@ -421,7 +422,6 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
                 dep = pd.DataFrame([{"shape": name, **{f"{k / 10:.1f}-{(k + 1) / 10:.1f}": f"{v:+.2f}"
                                                        for k, v in enumerate(level_departure(p, labels))}}
                                     for name, p in shapes.items()])
-                from .tables import markdown_table
                 fh.write(markdown_table(dep, list(dep.columns)))
     _plot_curves(curves, out / "correspondence_cumulative.png")
     return df
