@@ -110,3 +110,32 @@ def test_pair_weights_scale_each_landmark_term():
     plain, weighted = run(lm, 10.0), run(Landmarks(lm.source, lm.target, weights=heavy), 10.0)
     gap = lambda res: float(np.linalg.norm(lm.source[2].position(res.fitted) - lm.target[2].position(target)))
     assert gap(weighted) < 0.5 * gap(plain)                 # the heavy pair is met more closely
+
+
+@pytest.mark.parametrize("regularizer", ["deformation", "laplacian"])
+def test_late_reference_gives_the_rest_frames_of_the_last_entries(regularizer):
+    from workbench.stages.fitting import Fitting
+
+    source, target, lm = _bent_tube_pair()
+    other = source.with_vertices(source.V * np.array([1.0, 1.3, 1.0]))     # the tube stretched along its axis
+    fit = lambda ref, late=None, **kw: Fitting(cache=False, regularizer=regularizer, anneal=(1.0, 0.1),
+                                               max_iterations=3, **kw).run(source, target, lm, *(
+                                                   (ref,) if late is None else (ref, late))).fitted.V
+    plain, late = fit(source), fit(source, other)
+    assert np.abs(late - plain).max() > 1e-4                  # the stretched frames change the last entry
+    assert np.abs(fit(source, source) - plain).max() < 1e-9   # the same frames again: the same fit
+    assert np.abs(fit(source, other, late_entries=0) - plain).max() < 1e-9        # 0: never used
+    assert np.abs(fit(source, other, late_entries=2) - fit(other)).max() < 1e-9   # every entry: its frames
+    assert np.abs(fit(source, other, late_entries=5) - fit(other)).max() < 1e-9   # more than there are
+
+
+def test_late_reference_and_late_entries_are_validated():
+    from workbench.assets.synthetic import tube_mesh
+    from workbench.stages.fitting import Fitting
+
+    for bad in (-1, 1.5, True, "1"):
+        with pytest.raises(WorkbenchError, match="late_entries"):
+            FittingParams(late_entries=bad)
+    source, target, lm = _bent_tube_pair()
+    with pytest.raises(WorkbenchError, match="late_reference mesh must have the faired source's topology"):
+        Fitting(cache=False, max_iterations=1).run(source, target, lm, source, tube_mesh(rings=5, segments=8))

@@ -267,3 +267,32 @@ def test_provisional_landmarks_keep_the_aligned_reference(monkeypatch):
     calls.clear()
     pipeline.correspond(source, target, lm, cache=False)
     assert calls == [True]
+
+
+def test_a_posed_reference_leaves_the_last_schedule_entry_to_the_aligned_source(monkeypatch):
+    # FittingParams.late_entries: the stiff entries keep the posed source's rest frames, the last
+    # takes the aligned source's; a fit whose reference is the aligned source gets no second one
+    from workbench import pipeline
+    from workbench.stages.fitting import Fitting
+
+    seen = []
+    real = Fitting.compute
+
+    def spy(p, source, target, landmarks, reference=None, late_reference=None):
+        seen.append((reference, late_reference))
+        return real(p, source, target, landmarks, reference, late_reference)
+
+    monkeypatch.setattr(Fitting, "compute", staticmethod(spy))
+    source, target = _bent_tube(60.0)
+    lm = _vertex_landmarks(source, np.r_[0:16:4, 24 * 16:24 * 16 + 16:4])
+    res = pipeline.correspond(source, target, lm, cache=False, pose_differs=0.005)  # aligned, the bend is small
+    assert res.posing.differs
+    (reference, late), = seen
+    assert reference is not None and np.allclose(reference.V, res.posed.V)
+    assert late is not None and np.allclose(late.V, res.aligned.V)
+    seen.clear()
+    pipeline.correspond(source, target, lm, cache=False, pose_differs=0.005, late_entries=0)
+    assert seen[0][1] is None
+    seen.clear()
+    pipeline.correspond(source, target, lm, cache=False, pose_differs=0.005, pose="none")
+    assert seen[0][1] is None

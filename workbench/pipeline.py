@@ -246,7 +246,11 @@ class Pipeline:
         rows.append(row)
         reference = fitting_reference(al.aligned, po, trusted=posed_reference,
                                       max_strain=posing.params.pose_reference_strain)
-        fi, row = self._timed(fitting, "fitting" + label, fa.faired_source, fa.faired_target, lm, reference)
+        # posed rest frames for the stiff entries, the aligned source's for the last (FittingParams.late_entries)
+        inputs = (fa.faired_source, fa.faired_target, lm, reference)
+        if reference is not al.aligned and fitting.params.late_entries:
+            inputs += (al.aligned,)
+        fi, row = self._timed(fitting, "fitting" + label, *inputs)
         rows.append(row)
         fm, row = self._timed(self.final, "final model" + label, fi.fitted, fa.faired_target, target)
         rows.append(row)
@@ -268,7 +272,8 @@ def fitting_reference(aligned: Mesh, posing: PosingResult, *, trusted: bool, max
     on a pose that does not differ the posed mesh adds only the handles' distortions
     (same-pose pairs 0.070 -> 0.090 %); between MakeHuman and CesiumMan (strain 0.151)
     the handles force a change of proportions into the posed mesh and it cost 2 points
-    of body parts.
+    of body parts. Where it is the posed source, the fit's last schedule entry takes the
+    aligned source's rest frames (``FittingParams.late_entries``).
 
     Examples
     --------

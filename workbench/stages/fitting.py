@@ -102,6 +102,23 @@ class FittingParams:
         place the body and its parts, and the surface decides the detail: measured
         on four benchmark pairs with automatic landmarks, 0.20-0.30 -> 0.15-0.21 %
         mean error; with true landmarks unchanged (0.078-0.103 against 0.082-0.101 %).
+    late_entries : int
+        With a ``late_reference`` (see :class:`Fitting`), the last this many
+        schedule entries take their rest frames from it instead of from
+        ``reference`` (0: ``reference`` all through). The pipeline passes the
+        aligned source where ``reference`` is the posed one: the posed frames keep
+        the stiff steps from pulling the limbs back into the source's pose, but
+        they also carry what the posing's handles forced into the trunk and thighs
+        (landmark offsets that are differences of shape, not of pose); once the
+        limbs are in place the last, most flexible entry measures smoothness
+        against the undistorted aligned source. Measured on six T-posed targets
+        (2026-12-19, decimated to 40 %): true landmarks 0.109-0.162 -> 0.102-0.157 %
+        mean and 0.48-0.73 -> 0.43-0.70 % p95, better on all six; automatic
+        landmarks 0.228-0.325 -> 0.213-0.319 % mean, better on all six. From the
+        last two entries on: mixed (the tall heavy man's p95 0.48 -> 0.39, the
+        short thin woman's 0.49 -> 0.50); from the second: worse (median mean
+        0.131 -> 0.154 %). Same-pose targets are not affected (their reference is
+        the aligned source).
     """
 
     mu1: float = 1.0
@@ -117,6 +134,7 @@ class FittingParams:
     solver: str = "lbfgs"
     symmetric: float = 2.0
     landmark_anneal: bool = True
+    late_entries: int = 1
 
     def __post_init__(self):
         for name in ("mu1", "mu2", "mu3", "tol", "symmetric", "distance_rtol"):
@@ -132,6 +150,9 @@ class FittingParams:
                                  f"got {self.regularizer!r}")
         if self.max_iterations < 1:
             raise WorkbenchError("FittingParams.max_iterations: expected >= 1")
+        if isinstance(self.late_entries, (bool, np.bool_)) or not isinstance(self.late_entries, (int, np.integer)) \
+                or self.late_entries < 0:
+            raise WorkbenchError(f"FittingParams.late_entries: expected an integer >= 0, got {self.late_entries!r}")
         if not isinstance(self.landmark_anneal, (bool, np.bool_)):
             raise WorkbenchError(f"FittingParams.landmark_anneal: expected True or False, got {self.landmark_anneal!r}")
         anneal = tuple(float(a) for a in self.anneal)
@@ -223,32 +244,66 @@ def one_ring_rotations(L: sp.spmatrix, X0: np.ndarray, X: np.ndarray) -> np.ndar
     return U @ Vt
 
 
+class _RestFrames:
+    """The unit smoothness term of E_fit with the rest frames of `Xr` (normalised frame), and what the
+    rotated Laplacian coordinates need (``L``, ``Lap``, ``delta0``, ``weights``; Laplacian regulariser only).
+
+    Operators come from a reference mesh (the aligned or the posed source), not from B_s: fairing
+    shrinks small features (fingers, toes) into near-degenerate triangles whose cotangents and areas
+    would make the system numerically singular; the Laplacian coordinates are B_s's (`X0`). Every
+    reference of the same topology gives the same sparsity pattern.
+    """
+
+    def __init__(self, Xr: np.ndarray, X0: np.ndarray, F: np.ndarray, p: FittingParams):
+        Q = solvers.QuadraticEnergy
+        self.L = self.Lap = self.delta0 = self.weights = None
+        if p.regularizer == "deformation":
+            # 1/P sum over edge-adjacent face pairs of ||T_f - T_g||^2, linear in [x; fourth vertices]
+            adj = face_adjacency(F)
+            P = len(adj)
+            Dp = sp.csr_matrix((np.r_[np.ones(P), -np.ones(P)], (np.r_[np.arange(P), np.arange(P)], adj.T.ravel())),
+                               shape=(P, len(F)))
+            op = (sp.kron(Dp, sp.identity(3)) @ deformation_gradient_operator(Xr, F)).tocsr()
+            self.unit = Q.least_squares(op, np.zeros((op.shape[0], 3)), weights=np.full(op.shape[0], 1.0 / P),
+                                        name="smoothness")
+        else:
+            self.L = laplacian(Xr, F, preset=p.preset)
+            A_s = vertex_areas(Xr, F, preset=p.preset)
+            self.weights = A_s / float(A_s.sum())
+            self.Lap = laplace_beltrami(Xr, F, preset=p.preset)
+            self.delta0 = self.Lap @ X0                                # Laplacian coordinates of B_s
+            self.unit = Q.least_squares(self.Lap, self.delta0, weights=self.weights, name="smoothness")
+
+
 class Fitting(Stage):
     """Fit B_s onto B_t (see the module docstring).
 
-    ``Fitting(**params).run(faired_source, faired_target, landmarks, reference)`` -> :class:`FittingResult`;
-    `reference` (optional, the aligned source) gives the Laplacian and the areas.
+    ``Fitting(**params).run(faired_source, faired_target, landmarks, reference, late_reference)``
+    -> :class:`FittingResult`; `reference` (optional, the aligned source) gives the rest frames
+    (the Laplacian and the areas), `late_reference` (optional) those of the last
+    ``late_entries`` schedule entries.
     """
 
     name = "fitting"
-    version = 6
+    version = 7
     Params = FittingParams
 
     @staticmethod
     def compute(p: FittingParams, source: Mesh, target: Mesh, landmarks: Landmarks,
-                reference: Mesh | None = None) -> FittingResult:
+                reference: Mesh | None = None, late_reference: Mesh | None = None) -> FittingResult:
         if len(landmarks) < 3:
             raise WorkbenchError(f"fitting: needs at least 3 landmark pairs, got {len(landmarks)}")
         landmarks.check_on(source, target)
         norm = normalization(target.V, target.F, mode="area")     # the target gets unit area
         X0, Xt = norm.apply(source.V), norm.apply(target.V)
         n = len(X0)
-        # Operators come from the reference mesh (the aligned source): fairing shrinks small
-        # features (fingers, toes) into near-degenerate triangles whose cotangents and areas
-        # would make the system numerically singular; the Laplacian coordinates are B_s's.
-        Xr = X0 if reference is None else norm.apply(reference.V)
-        if reference is not None and (reference.n_vertices != n or not np.array_equal(reference.F, source.F)):
-            raise WorkbenchError("fitting: the reference mesh must have the faired source's topology")
+        for what, ref in (("reference", reference), ("late_reference", late_reference)):
+            if ref is not None and (ref.n_vertices != n or not np.array_equal(ref.F, source.F)):
+                raise WorkbenchError(f"fitting: the {what} mesh must have the faired source's topology")
+        # the schedule entry from which late_reference gives the rest frames (None: never)
+        late_from = None if late_reference is None or not p.late_entries else max(0, len(p.anneal) - p.late_entries)
+        first = late_reference if late_from == 0 else reference
+        rest = _RestFrames(X0 if first is None else norm.apply(first.V), X0, source.F, p)
         S = landmark_matrix(landmarks.source, source)
         K = S.shape[0]
         R_t = landmark_matrix(landmarks.target, target) @ Xt          # (K, 3) target landmarks on B_t
@@ -256,20 +311,9 @@ class Fitting(Stage):
         if p.regularizer == "deformation":
             # unknowns Y = [x; fourth vertices]; rest frames from the reference, start from B_s
             m = source.n_faces
-            G = deformation_gradient_operator(Xr, source.F)
-            adj = face_adjacency(source.F)
-            P = len(adj)
-            Dp = sp.csr_matrix((np.r_[np.ones(P), -np.ones(P)], (np.r_[np.arange(P), np.arange(P)], adj.T.ravel())),
-                               shape=(P, m))
-            smooth_op = (sp.kron(Dp, sp.identity(3)) @ G).tocsr()
             X = np.vstack([X0, fourth_vertices(X0, source.F)])
             pad = lambda M: sp.hstack([M, sp.csr_matrix((M.shape[0], m))]).tocsr()
         else:
-            L = laplacian(Xr, source.F, preset=p.preset)
-            A_s = vertex_areas(Xr, source.F, preset=p.preset)
-            area_sum = float(A_s.sum())
-            Lap = laplace_beltrami(Xr, source.F, preset=p.preset)
-            delta0 = Lap @ X0                                          # Laplacian coordinates of B_s
             X = X0.copy()
             pad = lambda M: M
         I_n, S_n = pad(sp.identity(n, format="csr")), pad(S)
@@ -281,20 +325,17 @@ class Fitting(Stage):
         from .. import progress
         total = len(p.anneal) * p.max_iterations
         pbar = progress.bar("fitting", total)
-        if p.regularizer == "deformation":
-            smooth_unit = Q.least_squares(smooth_op, np.zeros((smooth_op.shape[0], 3)),
-                                          weights=np.full(smooth_op.shape[0], 1.0 / P), name="smoothness")
-        else:
-            smooth_unit = Q.least_squares(Lap, delta0, weights=A_s / area_sum, name="smoothness")
         cp = None
         closest_A = solvers.LeastSquaresTerm(I_n, np.zeros((n, 3)), w_closest).expanded()[0]
         factor = None
         for stage_k, factor_k in enumerate(p.anneal):
             mu1 = p.mu1 * factor_k
+            if stage_k == late_from and stage_k > 0:     # the same sparsity: the factor keeps its analysis
+                rest = _RestFrames(norm.apply(late_reference.V), X0, source.F, p)
             # smoothness + landmarks: the same operator all through this entry; scaling the unit
             # smoothness keeps the sparsity pattern, so every entry's factor reuses the first analysis
             landmarks_k = landmark_term.scaled(factor_k) if p.landmark_anneal else landmark_term
-            fixed = landmarks_k + smooth_unit.scaled(mu1)
+            fixed = landmarks_k + rest.unit.scaled(mu1)
             # E_fit as a sum of least-squares terms (value and gradient exact to rounding); only the
             # closest points change between outer iterations, so the operator is built and factorised
             # once per schedule entry (CHOLMOD reusing the first entry's ordering and analysis)
@@ -312,8 +353,8 @@ class Fitting(Stage):
                 moving = fixed
                 if p.regularizer == "laplacian" and p.rotate_laplacian and it > 0:
                     # rotated Laplacian coordinates change the targets of the smoothness term, not its operator
-                    delta = np.einsum("nab,nb->na", one_ring_rotations(L, X0, X), delta0)
-                    moving = landmarks_k + Q.least_squares(Lap, delta, weights=(mu1 / area_sum) * A_s,
+                    delta = np.einsum("nab,nb->na", one_ring_rotations(rest.L, X0, X), rest.delta0)
+                    moving = landmarks_k + Q.least_squares(rest.Lap, delta, weights=mu1 * rest.weights,
                                                              name="smoothness")
                 closest = solvers.LeastSquaresTerm(I_n, targets, w_closest, name="closest points")
                 B_c = np.zeros_like(X)                   # = I_n^T W targets, without expanding I_n^T W I_n again

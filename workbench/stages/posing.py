@@ -32,7 +32,9 @@ ones, nor any that a refit re-estimates) and the posed source is nearly isometri
 edge strain, ``PosingResult.strain``, at most ``pose_reference_strain`` =
 0.08), the posed source is also the fitting's reference, its rest frames (see
 :func:`workbench.pipeline.fitting_reference`), so the stiff steps do not pull
-the limbs back towards the source's pose. Otherwise the fitting keeps the
+the limbs back towards the source's pose; the last schedule entry takes the
+aligned source's frames again (``FittingParams.late_entries``), since the posed
+ones also carry what the handles forced into the trunk and thighs. Otherwise the fitting keeps the
 aligned source's rest frames and the posed mesh is only where the fit starts:
 nothing asks it to stay posed. Strain tells a change of pose from a change of
 proportions that the handles force into the posed mesh: 0.017-0.048 on the
