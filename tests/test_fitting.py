@@ -119,14 +119,27 @@ def test_late_reference_gives_the_rest_frames_of_the_last_entries(regularizer):
     source, target, lm = _bent_tube_pair()
     other = source.with_vertices(source.V * np.array([1.0, 1.3, 1.0]))     # the tube stretched along its axis
     fit = lambda ref, late=None, **kw: Fitting(cache=False, regularizer=regularizer, anneal=(1.0, 0.1),
-                                               max_iterations=3, **kw).run(source, target, lm, *(
-                                                   (ref,) if late is None else (ref, late))).fitted.V
+                                               max_iterations=3, late_iterations=3, **kw).run(
+                                                   source, target, lm, *((ref,) if late is None else (ref, late))).fitted.V
     plain, late = fit(source), fit(source, other)
     assert np.abs(late - plain).max() > 1e-4                  # the stretched frames change the last entry
     assert np.abs(fit(source, source) - plain).max() < 1e-9   # the same frames again: the same fit
     assert np.abs(fit(source, other, late_entries=0) - plain).max() < 1e-9        # 0: never used
     assert np.abs(fit(source, other, late_entries=2) - fit(other)).max() < 1e-9   # every entry: its frames
     assert np.abs(fit(source, other, late_entries=5) - fit(other)).max() < 1e-9   # more than there are
+
+
+def test_late_entries_run_up_to_late_iterations():
+    from workbench.stages.fitting import Fitting
+
+    source, target, lm = _bent_tube_pair()
+    other = source.with_vertices(source.V * np.array([1.0, 1.3, 1.0]))
+    run = lambda *refs: Fitting(cache=False, anneal=(1.0, 0.1), max_iterations=2, late_iterations=6,
+                                tol=0.0).run(source, target, lm, *refs)
+    assert run(source).iterations == 4                                   # 2 entries x max_iterations (tol 0)
+    late = run(source, other)
+    assert late.iterations == 2 + 6                                      # the late entry takes 6
+    assert len(late.solver_info) == late.iterations
 
 
 def test_late_reference_and_late_entries_are_validated():
@@ -136,6 +149,9 @@ def test_late_reference_and_late_entries_are_validated():
     for bad in (-1, 1.5, True, "1"):
         with pytest.raises(WorkbenchError, match="late_entries"):
             FittingParams(late_entries=bad)
+    for bad in (0, 2.0, False):
+        with pytest.raises(WorkbenchError, match="late_iterations"):
+            FittingParams(late_iterations=bad)
     source, target, lm = _bent_tube_pair()
     with pytest.raises(WorkbenchError, match="late_reference mesh must have the faired source's topology"):
         Fitting(cache=False, max_iterations=1).run(source, target, lm, source, tube_mesh(rings=5, segments=8))

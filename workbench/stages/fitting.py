@@ -119,6 +119,14 @@ class FittingParams:
         short thin woman's 0.49 -> 0.50); from the second: worse (median mean
         0.131 -> 0.154 %). Same-pose targets are not affected (their reference is
         the aligned source).
+    late_iterations : int
+        Cap on the outer iterations of each late entry (30; ``max_iterations``
+        for the others): with the weak late stiffness the posed frames' slides
+        relax slowly. Measured on the same six targets (true landmarks, mean %):
+        10 (as the other entries) 0.102-0.157, 20 0.099-0.145, 30 0.099-0.138,
+        50 0.099-0.137 (the child 0.157 / 0.145 / 0.138 / 0.136, the slim woman
+        0.131 / 0.123 / 0.118 / 0.113); automatic landmarks with 30: 0.206-0.305
+        against 0.213-0.319 with 10.
     """
 
     mu1: float = 1.0
@@ -135,6 +143,7 @@ class FittingParams:
     symmetric: float = 2.0
     landmark_anneal: bool = True
     late_entries: int = 1
+    late_iterations: int = 30
 
     def __post_init__(self):
         for name in ("mu1", "mu2", "mu3", "tol", "symmetric", "distance_rtol"):
@@ -150,9 +159,10 @@ class FittingParams:
                                  f"got {self.regularizer!r}")
         if self.max_iterations < 1:
             raise WorkbenchError("FittingParams.max_iterations: expected >= 1")
-        if isinstance(self.late_entries, (bool, np.bool_)) or not isinstance(self.late_entries, (int, np.integer)) \
-                or self.late_entries < 0:
-            raise WorkbenchError(f"FittingParams.late_entries: expected an integer >= 0, got {self.late_entries!r}")
+        for name, low in (("late_entries", 0), ("late_iterations", 1)):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < low:
+                raise WorkbenchError(f"FittingParams.{name}: expected an integer >= {low}, got {v!r}")
         if not isinstance(self.landmark_anneal, (bool, np.bool_)):
             raise WorkbenchError(f"FittingParams.landmark_anneal: expected True or False, got {self.landmark_anneal!r}")
         anneal = tuple(float(a) for a in self.anneal)
@@ -323,7 +333,10 @@ class Fitting(Stage):
         landmark_term = Q.least_squares(S_n, R_t, weights=(p.mu3 / K) * landmarks.pair_weights(), name="landmarks")
         w_closest = np.full(n, p.mu2 / n)
         from .. import progress
-        total = len(p.anneal) * p.max_iterations
+        # outer iterations per entry: the late ones have the posed frames' slides to undo
+        caps = [p.late_iterations if late_from is not None and k >= late_from else p.max_iterations
+                for k in range(len(p.anneal))]
+        total = sum(caps)
         pbar = progress.bar("fitting", total)
         cp = None
         closest_A = solvers.LeastSquaresTerm(I_n, np.zeros((n, 3)), w_closest).expanded()[0]
@@ -340,12 +353,13 @@ class Fitting(Stage):
             # closest points change between outer iterations, so the operator is built and factorised
             # once per schedule entry (CHOLMOD reusing the first entry's ordering and analysis)
             operator = None
-            for _k in range(p.max_iterations):
+            cap = caps[stage_k]
+            for _k in range(cap):
                 if cp is None:
                     cp = query.nearest(X[:n])
                     distances.append(float(np.sqrt(cp[0]).mean()) * norm.scale)
                 if _k >= 2 and distances[-2] - distances[-1] < p.distance_rtol * distances[-1]:
-                    pbar.update(p.max_iterations - _k)
+                    pbar.update(cap - _k)
                     break                              # this stiffness has matched what it can
                 targets = cp[1]
                 if p.symmetric > 0:
@@ -384,7 +398,7 @@ class Fitting(Stage):
                 pbar.set_postfix(stiffness=f"{mu1:.3g}", energy=f"{energies[-1]:.4g}")
                 it += 1
                 if moved < p.tol:
-                    pbar.update(p.max_iterations - 1 - _k)
+                    pbar.update(cap - 1 - _k)
                     break
         pbar.close()
         X = X[:n]
