@@ -19,11 +19,14 @@ def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     assert set(csv.memory_method) <= {"VmHWM", "ru_maxrss"} and (csv.repeats == 2).all()
     assert (csv.seconds_min <= csv.seconds).all() and (csv.seconds <= csv.seconds_max).all()
     ours, closest = csv.set_index("method").loc["workbench"], csv.set_index("method").loc["closest"]
+    # the paired ratio: 1 for ours, and within what the spreads of the two allow for the other
+    assert ours.x_ours == 1.0
+    assert closest.seconds_min / ours.seconds_max <= closest.x_ours <= closest.seconds_max / ours.seconds_min
     # the fit beats closest point by far on the child (0.11 against 1.04 % mean on the full benchmark)
     assert ours["mean_%"] < 0.3 < closest["mean_%"] and ours["p95_%"] < closest["p95_%"]
     assert ours["s_fitting"] > 0 and ours.n_landmarks == 60 and ours["lr_swap_%"] == 0
     text = (tmp_path / "correspondence.md").read_text()
-    assert "Started " in text and "Load average" in text and "median of 2 runs" in text
+    assert "Started " in text and "Load average" in text and "median of 2 runs" in text and "`x_ours`" in text
     assert "`workbench experiments correspondence --repeats 2`" in text
     assert "| child/decimate-0.4 | truth | workbench |" in text
     assert (tmp_path / "correspondence_cumulative.png").stat().st_size > 0

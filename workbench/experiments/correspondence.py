@@ -258,6 +258,9 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
     for _ in range(repeats):
         for method in methods:
             runs[method].append(_run_method(method, pair, landmarks, lm, aligned, cache))
+    # each repeat runs every method in turn, so a method's time over ours in the same repeat is a
+    # paired ratio: a slow or fast moment of the shared machine scales both
+    ours_s = np.array([r[1] for r in runs["workbench"]]) if "workbench" in runs else None
     for method in methods:
         X = runs[method][0][0]
         for k, (Xk, *_rest) in enumerate(runs[method][1:], start=2):
@@ -273,7 +276,9 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
             "pair": pair.name, "landmarks": landmarks, "method": method,
             "source_vertices": pair.source.n_vertices, "target_vertices": pair.target.n_vertices,
             "n_landmarks": len(lm), "seconds": float(np.median(seconds)), "seconds_min": float(seconds.min()),
-            "seconds_max": float(seconds.max()), "repeats": int(repeats), "s_landmarks_found": t_landmarks, **per_stage,
+            "seconds_max": float(seconds.max()),
+            "x_ours": float(np.median(seconds / ours_s)) if ours_s is not None else float("nan"),
+            "repeats": int(repeats), "s_landmarks_found": t_landmarks, **per_stage,
             "peak_MiB": peak.peak_kib / 1024, "memory_method": peak.method, "mean_%": err["mean"], "p95_%": err["p95"],
             "max_%": err["max"], "heldout_%": held_err, "flipped": flipped_triangles(pair.truth, X, pair.source.F),
             "lr_swap_%": left_right_swaps(X, pair.truth, lateral),
@@ -295,7 +300,7 @@ def _runs_text(repeats: int) -> str:
 
 
 def _markdown(df: pd.DataFrame) -> str:
-    cols = ["pair", "landmarks", "method", "target_vertices", "seconds", "mean_%", "p95_%", "max_%",
+    cols = ["pair", "landmarks", "method", "target_vertices", "seconds", "x_ours", "mean_%", "p95_%", "max_%",
             "heldout_%", "flipped", "lr_swap_%", "peak_MiB"]
     from .tables import markdown_table
     return markdown_table(df, cols)
@@ -333,7 +338,7 @@ def _where_table(parts: pd.DataFrame, method: str = "workbench") -> str:
 
 
 def _medians(df: pd.DataFrame) -> pd.DataFrame:
-    return df.groupby(["landmarks", "method"])[["seconds", "mean_%", "p95_%", "max_%"]].median().reset_index()
+    return df.groupby(["landmarks", "method"])[["seconds", "x_ours", "mean_%", "p95_%", "max_%"]].median().reset_index()
 
 
 def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_modes=("truth", "auto"),
@@ -390,7 +395,9 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
                  f"Command: `workbench experiments correspondence{f' --repeats {repeats}' if repeats > 1 else ''}`.\n\n"
                  f"Started {started}; took {elapsed / 60:.1f} min. Load average (1, 5, 15 min) at the start "
                  f"({', '.join(f'{x:.2f}' for x in load_start)}), at the end ({', '.join(f'{x:.2f}' for x in load_end)}). "
-                 f"`seconds`: the method's wall time alone, the stage cache off ({_runs_text(repeats)}); `peak_MiB`: its "
+                 f"`seconds`: the method's wall time alone, the stage cache off ({_runs_text(repeats)}); `x_ours`: its "
+                 "seconds over ours in the same repeat (paired, so a slow hour of the shared machine cancels), "
+                 "the median over repeats; `peak_MiB`: its "
                  "peak resident memory growth (the kernel's high-water mark, `memory_method` in the CSV), "
                  "which costs no time, unlike tracemalloc.\n\n## Every run\n\n")
         fh.write(_markdown(df))
