@@ -80,7 +80,9 @@ def test_cache_returns_stored_result_and_reruns_only_changed_stages(pair, tmp_pa
     changed = Pipeline(cache=tmp_path, mu1=2.0).run(p.source, p.target, lm).timings.set_index("stage")["cached"]
     assert changed["alignment"] and changed["posing"] and changed["fairing"]
     assert not changed["fitting"] and not changed["final model"]
-    reposed = Pipeline(cache=tmp_path, pose_iterations=3).run(p.source, p.target, lm).timings.set_index("stage")["cached"]
+    # a same-pose pair: its posing steps are pose_same_iterations
+    reposed = Pipeline(cache=tmp_path, pose_same_iterations=5).run(p.source, p.target, lm)
+    reposed = reposed.timings.set_index("stage")["cached"]
     assert reposed["alignment"] and not reposed["posing"] and not reposed["fairing"] and not reposed["fitting"]
 
 

@@ -83,6 +83,8 @@ def test_bad_parameters_and_too_few_pairs_are_refused():
         PosingParams(pose="skeleton")
     with pytest.raises(WorkbenchError, match="pose_iterations"):
         PosingParams(pose_iterations=-1)
+    with pytest.raises(WorkbenchError, match="pose_same_iterations"):
+        PosingParams(pose_same_iterations=0)
     with pytest.raises(WorkbenchError, match="no steps"):
         PosingParams(pose_coarse=0, pose_iterations=0)
     with pytest.raises(WorkbenchError, match="pose_coarse"):
@@ -197,8 +199,13 @@ def test_a_pose_that_does_not_differ_skips_the_coarse_level():
     # the top ring moves 0.07 of a 4.1 diagonal: 1.7 %, under pose_differs = 6 %
     same = Posing(cache=False, pose_coarse=200, pose_iterations=10).run(tube, tube.with_vertices(V), lm)
     assert same.applied and not same.differs
-    assert same.coarse_vertices == 0 and same.coarse_iterations == 0 and same.iterations == 10
+    # pose_same_iterations (3), not pose_iterations, caps the steps on the source itself
+    assert same.coarse_vertices == 0 and same.coarse_iterations == 0 and same.iterations == 3
     assert same.residual.max() < 1e-5 * 4.0
+    seven = Posing(cache=False, pose_coarse=200, pose_same_iterations=7).run(tube, tube.with_vertices(V), lm)
+    assert seven.iterations == 7 and not seven.differs
+    settled = np.linalg.norm(same.posed.V - seven.posed.V, axis=1).max()
+    assert 0 < settled < 1e-3 * 4.0                  # the extra steps barely move it
     # the same bend with a lower bar takes the coarse level
     low = Posing(cache=False, pose_coarse=200, pose_iterations=10, pose_differs=0.005).run(
         tube, tube.with_vertices(V), lm)

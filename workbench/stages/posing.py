@@ -23,9 +23,13 @@ landmarks): the posed source 1.06 / 4.05 % of the height from its true positions
 
 A pose that does not differ (``pose_differs``: no aligned landmark farther
 from its target than 6 % of the target's diagonal, as on same-pose pairs) skips
-the coarse level: its handles move little and the source's own
-``pose_iterations`` steps converge. On the benchmark's same-pose pairs with true
-landmarks the fits were the same without it, and it saved about 0.5 s a pair.
+the coarse level: its handles move little and ``pose_same_iterations`` = 3 steps
+on the source itself settle it. On the benchmark's same-pose pairs with true
+landmarks the fits were the same without the coarse level, and it saved about
+0.5 s a pair; 1, 2, 3 or 10 steps gave the same fits there (median mean error
+0.0847 / 0.0848 / 0.0848 / 0.0855 %), and 3 instead of 10 save about 0.13 s of
+a pair's 2.8 s. After a coarse level the 10 steps are needed (3 there: the
+T-posed short thin woman 0.121 -> 0.130 %).
 
 Where the pose differs, the landmarks are given or refined (not raw automatic
 ones, nor any that a refit re-estimates) and the posed source is nearly isometric to the aligned one (its mean
@@ -90,9 +94,12 @@ class PosingParams:
         ``arap`` (default): deform as described in the module docstring;
         ``none``: the aligned source as it is (the thesis).
     pose_iterations : int
-        Cap on the local/global steps of ARAP on the source itself (after the
-        coarse level), taken five at a time; 0 leaves the carried coarse result
+        Cap on the local/global steps of ARAP on the source itself after the
+        coarse level, taken five at a time; 0 leaves the carried coarse result
         (the handles then only near their targets).
+    pose_same_iterations : int
+        The same cap where the pose does not differ (no coarse level; see
+        ``pose_differs``): 3, since the handles move little (at least 1).
     pose_coarse : int
         Vertices of the coarse level (at least 100); a source of no more than
         twice as many takes the coarse level's steps on itself instead; 0: no
@@ -105,7 +112,7 @@ class PosingParams:
         fraction of the target's bounding-box diagonal (0.06, as
         :data:`~workbench.pipeline.AUTO_POSE_THRESHOLD`). Only then does the
         coarse level run; otherwise the handles move little and
-        ``pose_iterations`` steps on the source converge
+        ``pose_same_iterations`` steps on the source settle it
         (``PosingResult.differs``).
     pose_reference_strain : float
         The posed source may be the fitting's reference only where its mean edge
@@ -122,6 +129,7 @@ class PosingParams:
 
     pose: str = "arap"
     pose_iterations: int = 10
+    pose_same_iterations: int = 3
     pose_tol: float = 1e-3
     pose_threshold: float = 0.0
     pose_coarse: int = 1500
@@ -134,6 +142,8 @@ class PosingParams:
             raise WorkbenchError(f"posing: pose must be 'arap' or 'none', got {self.pose!r}")
         if int(self.pose_iterations) < 0:
             raise WorkbenchError(f"posing: pose_iterations must be >= 0, got {self.pose_iterations}")
+        if int(self.pose_same_iterations) < 1:
+            raise WorkbenchError(f"posing: pose_same_iterations must be >= 1, got {self.pose_same_iterations}")
         if int(self.pose_coarse) == 0 and int(self.pose_iterations) == 0:
             raise WorkbenchError("posing: no steps (pose_coarse=0 and pose_iterations=0); use pose='none'")
         if int(self.pose_coarse) < 0 or (0 < int(self.pose_coarse) < 100):
@@ -228,7 +238,7 @@ class Posing(Stage):
     """``Posing(**params).run(aligned_source, target, landmarks)`` -> :class:`PosingResult`."""
 
     name = "posing"
-    version = 6
+    version = 7
     Params = PosingParams
 
     @staticmethod
@@ -248,7 +258,7 @@ class Posing(Stage):
         F = np.ascontiguousarray(source.F, dtype=np.int64)
         big = p.pose_coarse and len(V) > 2 * p.pose_coarse
         coarse = _coarse_mesh(V, F, int(p.pose_coarse)) if big and differs else None
-        coarse_steps, fine_cap = 0, int(p.pose_iterations)
+        coarse_steps, fine_cap = 0, int(p.pose_iterations if differs else p.pose_same_iterations)
         if coarse is None:
             X = V.copy()
             if p.pose_coarse and (differs or not big):  # a small source, or qslim failed: its own steps instead
