@@ -364,10 +364,11 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         refits (:mod:`workbench.stages.refinement`): each re-estimates the landmarks
         from the last fit and runs alignment, posing, fairing, fitting and final model again.
         ``pose`` (``"arap"`` or ``"none"``), ``pose_iterations``, ``pose_same_iterations``,
-        ``pose_coarse``, ``pose_differs`` and ``pose_threshold`` set the posing (:mod:`workbench.stages.posing`); for ``"auto"`` it
-        poses only when an aligned landmark is farther than ``AUTO_POSE_THRESHOLD`` of the target's
-        diagonal from its target, and the coarse level runs only where one is farther than
-        ``pose_differs`` (the same 6 %). Where the pose differs and the posed source is nearly
+        ``pose_coarse``, ``pose_differs`` and ``pose_threshold`` set the posing
+        (:mod:`workbench.stages.posing`); for ``"auto"`` it poses only when an aligned
+        landmark is farther than ``AUTO_POSE_THRESHOLD`` of the target's diagonal from its
+        target, and the coarse level runs only where one is farther than ``pose_differs``
+        (the same 6 %). Where the pose differs and the posed source is nearly
         isometric to the aligned one, given and refined landmarks' fits keep the posed source's
         rest frames (:func:`fitting_reference`).
 
