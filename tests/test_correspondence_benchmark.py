@@ -29,6 +29,7 @@ def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     assert "Started " in text and "Load average" in text and "median of 2 runs" in text and "`x_ours`" in text
     assert "`workbench experiments correspondence --repeats 2`" in text
     assert "| child/decimate-0.4 | truth | workbench |" in text
+    assert "## Against the issue's targets" in text and "- truth landmarks: mean <= half the best peer's on 1 of 1" in text
     assert (tmp_path / "correspondence_cumulative.png").stat().st_size > 0
     assert not (tmp_path / "correspondence_posed.csv").exists()
     # every method's errors per body part of the source; the parts' sums add up to the mean
@@ -89,3 +90,39 @@ def test_level_departure_is_zero_for_a_moved_copy_and_positive_where_the_truth_s
     assert dep.shape == (10,) and dep[1:4].min() > 0.2 and dep.max() <= 1.0 + 1e-9 and abs(dep[-1]) < 0.05
     with pytest.raises(WorkbenchError, match="no leg vertices"):
         bench.level_departure(copy, np.zeros(source.n_vertices, dtype=np.int64))
+
+
+def _rows(ours_auto_mean=0.2, ours_seconds=3.0):
+    """A synthetic benchmark table: one pair, both kinds of landmarks, ours and three peers."""
+    rows = []
+    for mode in ("truth", "auto"):
+        for method, seconds, x, mean, p95 in (
+                ("workbench", ours_seconds, 1.0, 0.1 if mode == "truth" else ours_auto_mean, 0.3),
+                ("closest", 0.05, 0.02, 1.0, 0.5),                      # the lowest p95 of the peers
+                ("nricp_amberg", 24.0, 8.0, 0.5, 1.2),
+                ("nricp_sumner", 12.0, 4.0, 0.25, 0.7)):
+            rows.append({"pair": "p", "landmarks": mode, "method": method, "target_vertices": 5353,
+                         "seconds": seconds, "x_ours": x, "mean_%": mean, "p95_%": p95})
+    return pd.DataFrame(rows)
+
+
+def test_the_target_check_takes_the_best_peer_per_column_and_the_faster_nricp_peer():
+    check = bench.target_check(_rows()).set_index("landmarks")
+    truth, auto = check.loc["truth"], check.loc["auto"]
+    assert truth["peer_mean_%"] == 0.25 and truth.mean_ratio == pytest.approx(0.4)
+    assert truth["peer_p95_%"] == 0.5 and truth.p95_ratio == pytest.approx(0.6)   # closest's p95, not sumner's
+    assert truth.x_nricp == 4.0                                # sumner, not the closest-point baseline
+    assert np.isnan(truth.auto_over_truth) and auto.auto_over_truth == pytest.approx(2.0)
+    text = bench._targets_text(bench.target_check(_rows()))
+    assert "- truth landmarks: mean <= half the best peer's on 1 of 1, p95 on 0 of 1;" in text
+    assert "automatic within 1.5x of true landmarks on 0 of 1." in text
+    assert "automatic within 1.5x of true landmarks on 1 of 1." in bench._targets_text(
+        bench.target_check(_rows(ours_auto_mean=0.15)))
+    slow = bench._targets_text(bench.target_check(_rows(ours_seconds=11.0)))
+    assert "<= 10 s on 0 of 1" in slow
+
+
+def test_the_target_check_refuses_a_table_without_its_columns():
+    with pytest.raises(WorkbenchError, match="lacks the columns"):
+        bench.target_check(_rows().drop(columns=["x_ours"]))
+    assert bench.target_check(_rows()[lambda d: d.method == "workbench"]).empty   # no peers: nothing to judge

@@ -56,8 +56,8 @@ from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
 from .memory import PeakMemory
 
-__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark",
-           "METHODS", "POSED_METHODS", "REGIONS"]
+__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark", "target_check",
+           "METHODS", "POSED_METHODS", "REGIONS", "PEERS"]
 
 METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
 #: the methods of the posed-target table (``workbench_unposed``: our pipeline with ``pose="none"``)
@@ -337,6 +337,97 @@ def _where_table(parts: pd.DataFrame, method: str = "workbench") -> str:
     return markdown_table(df, list(df.columns))
 
 
+_SPEED_TARGET_VERTICES = 6000
+#: the peers the targets compare with (``workbench_unposed`` is ours without a stage, not a peer)
+PEERS = ("closest", "nricp_amberg", "nricp_sumner")
+
+
+def target_check(df: pd.DataFrame, *, ours: str = "workbench") -> pd.DataFrame:
+    """Per pair and kind of landmarks, our errors and time against the issue's targets.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        The benchmark's table (``pair``, ``landmarks``, ``method``, ``seconds``,
+        ``x_ours``, ``mean_%``, ``p95_%``), one row per pair, landmarks and method.
+    ours : str
+        The method judged.
+
+    Returns
+    -------
+    pandas.DataFrame
+        A row per pair and kind of landmarks with our ``mean_%`` / ``p95_%``, the
+        best peer's (the lowest of :data:`PEERS` with the same landmarks, per column:
+        the strictest reading of "the best peer"), ``mean_ratio`` / ``p95_ratio`` (ours
+        over it; the target is <= 0.5), ``auto_over_truth`` (our mean with automatic
+        landmarks over ours with true ones on that pair, on the ``auto`` rows; the
+        target is <= 1.5), ``seconds`` (<= 10 on a 13380 -> ~5000 pair) and
+        ``x_nricp``, the paired speed-up over the faster of the non-rigid ICP peers
+        (>= 3). No peer reaches our error, so the target's "fastest peer of equal or
+        better error" is read as the fastest peer that is more than a closest point.
+
+    Examples
+    --------
+    >>> rows = [dict(pair="p", landmarks=lm, method=m, seconds=s, x_ours=x, **{"mean_%": e, "p95_%": 2 * e})
+    ...         for lm, k in (("truth", 1.0), ("auto", 2.0))
+    ...         for m, s, x, e in (("workbench", 3.0, 1.0, 0.1 * k), ("nricp_sumner", 12.0, 4.0, 0.25),
+    ...                            ("nricp_amberg", 24.0, 8.0, 0.5), ("closest", 0.1, 0.03, 1.0))]
+    >>> t = target_check(pd.DataFrame(rows))
+    >>> t[["landmarks", "mean_ratio", "p95_ratio", "auto_over_truth", "x_nricp"]].values.tolist()
+    [['truth', 0.4, 0.4, nan, 4.0], ['auto', 0.8, 0.8, 2.0, 4.0]]
+    """
+    need = {"pair", "landmarks", "method", "seconds", "x_ours", "mean_%", "p95_%"}
+    if not need <= set(df.columns):
+        raise WorkbenchError(f"target_check: the table lacks the columns {sorted(need - set(df.columns))}")
+    key = ["pair", "landmarks"]
+    mine = df[df.method == ours].set_index(key)
+    peers = df[df.method.isin(PEERS)].groupby(key)
+    rows = []
+    for (pair, mode), r in mine.iterrows():
+        if (pair, mode) not in peers.groups:
+            continue
+        g = peers.get_group((pair, mode))
+        nricp = g[g.method.str.startswith("nricp")]
+        truth = mine["mean_%"].get((pair, "truth"), np.nan) if mode == "auto" else np.nan
+        rows.append({"pair": pair, "landmarks": mode, "target_vertices": r.get("target_vertices", np.nan),
+                     "mean_%": r["mean_%"], "peer_mean_%": g["mean_%"].min(),
+                     "mean_ratio": r["mean_%"] / g["mean_%"].min(), "p95_%": r["p95_%"],
+                     "peer_p95_%": g["p95_%"].min(), "p95_ratio": r["p95_%"] / g["p95_%"].min(),
+                     "auto_over_truth": r["mean_%"] / truth, "seconds": r["seconds"],
+                     "x_nricp": nricp.x_ours.min() if len(nricp) else np.nan})
+    return pd.DataFrame(rows, columns=["pair", "landmarks", "target_vertices", "mean_%", "peer_mean_%", "mean_ratio", "p95_%",
+                                       "peer_p95_%", "p95_ratio", "auto_over_truth", "seconds", "x_nricp"])
+
+
+_TARGETS_INTRO = (
+    "\n## Against the issue's targets\n\nPer pair: our mean and p95 error against the best peer's with the "
+    "same landmarks (the lowest of the peers per column; target: ratio <= 0.5), our mean with automatic "
+    "landmarks over ours with true ones (target <= 1.5), our seconds (target <= 10) and the paired speed-up "
+    "over the faster of the two non-rigid ICP peers (`x_nricp`, target >= 3; no peer reaches our error, and "
+    "the closest-point baseline, ten times worse, is not counted). The time targets name 13380 -> ~5000 vertex "
+    "pairs, so the summary counts them on the targets of at most 6000 vertices only.\n\n")
+
+
+def _targets_text(check: pd.DataFrame) -> str:
+    """Markdown: the target table and, per target, on how many of its rows it holds."""
+    from .tables import markdown_table
+
+    def held(mask, rows):
+        rows = rows[rows.notna()]
+        return f"{int((mask[rows.index]).sum())} of {len(rows)}"
+
+    lines = []
+    for mode, g in check.groupby("landmarks", sort=False):
+        small = g[g.target_vertices <= _SPEED_TARGET_VERTICES]       # the time targets name ~5000-vertex targets
+        lines.append(f"- {mode} landmarks: mean <= half the best peer's on {held(g.mean_ratio <= 0.5, g.mean_ratio)}, "
+                     f"p95 on {held(g.p95_ratio <= 0.5, g.p95_ratio)}; on the targets of at most "
+                     f"{_SPEED_TARGET_VERTICES} vertices, <= 10 s on {held(small.seconds <= 10, small.seconds)} and "
+                     f">= 3x the faster non-rigid ICP peer on {held(small.x_nricp >= 3, small.x_nricp)}"
+                     + (f"; automatic within 1.5x of true landmarks on "
+                        f"{held(g.auto_over_truth <= 1.5, g.auto_over_truth)}" if mode == "auto" else "") + ".")
+    return markdown_table(check, list(check.columns)) + "\n" + "\n".join(lines) + "\n"
+
+
 def _medians(df: pd.DataFrame) -> pd.DataFrame:
     return df.groupby(["landmarks", "method"])[["seconds", "x_ours", "mean_%", "p95_%", "max_%"]].median().reset_index()
 
@@ -350,7 +441,8 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     `poses` (default ``("tpose",)``; empty for none) adds the posed-target table
     ``correspondence_posed.csv``: every shape, decimated, in each pose, with `posed_methods`.
     `repeats` (default 1) times every method that many times on each pair, interleaved
-    (:func:`run_pair`), and reports the median seconds. Returns the main table.
+    (:func:`run_pair`), and reports the median seconds. The Markdown ends each table with
+    :func:`target_check`'s verdict on the issue's targets. Returns the main table.
     """
     from tqdm import tqdm
 
@@ -403,6 +495,10 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
         fh.write(_markdown(df))
         fh.write("\n## Medians over pairs\n\n")
         fh.write(_markdown(_medians(df)))
+        check = target_check(df)
+        if len(check):
+            fh.write(_TARGETS_INTRO)
+            fh.write(_targets_text(check))
         if len(posed):
             fh.write("\n## Targets in another pose\n\nThe source rests in MakeHuman's A-pose; each target is "
                      "the variant in a T-pose (upper arms raised to horizontal by its own rig's skin), "
@@ -411,6 +507,10 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
             fh.write(_markdown(posed))
             fh.write("\n### Medians over pairs\n\n")
             fh.write(_markdown(_medians(posed)))
+            check = target_check(posed)
+            if len(check):
+                fh.write("\n### Against the issue's targets\n\nAs above, on the targets in another pose.\n\n")
+                fh.write(_targets_text(check))
         where = _where_table(parts) if len(parts) else ""
         if where:
             fh.write("\n## Where the error lies\n\nOur method's mean error per body region (each source vertex "
