@@ -29,7 +29,8 @@ def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     assert "Started " in text and "Load average" in text and "median of 2 runs" in text and "`x_ours`" in text
     assert "`workbench experiments correspondence --repeats 2`" in text
     assert "| child/decimate-0.4 | truth | workbench |" in text
-    assert "## Against the issue's targets" in text and "- truth landmarks: mean <= half the best peer's on 1 of 1" in text
+    assert "## Against the issue's targets" in text
+    assert "- truth landmarks: mean <= half the best peer's on 1 of 1" in text
     assert (tmp_path / "correspondence_cumulative.png").stat().st_size > 0
     assert not (tmp_path / "correspondence_posed.csv").exists()
     # every method's errors per body part of the source; the parts' sums add up to the mean

@@ -56,8 +56,8 @@ from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
 from .memory import PeakMemory
 
-__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark", "target_check",
-           "METHODS", "POSED_METHODS", "REGIONS", "PEERS"]
+__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark",
+           "target_check", "METHODS", "POSED_METHODS", "REGIONS", "PEERS"]
 
 METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
 #: the methods of the posed-target table (``workbench_unposed``: our pipeline with ``pose="none"``)
@@ -395,8 +395,8 @@ def target_check(df: pd.DataFrame, *, ours: str = "workbench") -> pd.DataFrame:
                      "peer_p95_%": g["p95_%"].min(), "p95_ratio": r["p95_%"] / g["p95_%"].min(),
                      "auto_over_truth": r["mean_%"] / truth, "seconds": r["seconds"],
                      "x_nricp": nricp.x_ours.min() if len(nricp) else np.nan})
-    return pd.DataFrame(rows, columns=["pair", "landmarks", "target_vertices", "mean_%", "peer_mean_%", "mean_ratio", "p95_%",
-                                       "peer_p95_%", "p95_ratio", "auto_over_truth", "seconds", "x_nricp"])
+    return pd.DataFrame(rows, columns=["pair", "landmarks", "target_vertices", "mean_%", "peer_mean_%", "mean_ratio",
+                                       "p95_%", "peer_p95_%", "p95_ratio", "auto_over_truth", "seconds", "x_nricp"])
 
 
 _TARGETS_INTRO = (
