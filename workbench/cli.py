@@ -307,7 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
     corr.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     corr.add_argument("--landmarks", nargs="+", default=["truth", "auto"], choices=["truth", "auto"])
     corr.add_argument("--shapes", nargs="+", default=None, help="target shapes (default: the benchmark's three)")
-    corr.add_argument("--remesh", nargs="+", default=["decimate", "topology"], choices=["decimate", "topology", "none"])
+    corr.add_argument("--remesh", nargs="+", default=["decimate", "topology", "resample"],
+                      choices=["decimate", "topology", "resample", "none"])
     corr.add_argument("--poses", nargs="*", default=["tpose"], choices=["tpose"],
                       help="also targets in these poses (default: tpose; none with a bare --poses)")
     corr.add_argument("--n-landmarks", type=int, default=60)
@@ -319,7 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
     trb = esub.add_parser("transfer", help="skeleton, skin and motion against the variants' true rigs")
     trb.add_argument("--out", default="reports")
     trb.add_argument("--shapes", nargs="+", default=None, help="target shapes (default: the benchmark's three)")
-    trb.add_argument("--remesh", nargs="+", default=["decimate", "topology"], choices=["decimate", "topology", "none"])
+    trb.add_argument("--remesh", nargs="+", default=["decimate", "topology"],
+                     choices=["decimate", "topology", "resample", "none"])
     trb.add_argument("--correspondence", nargs="+", default=["ours", "exact"], choices=["ours", "exact"])
     trb.add_argument("--skin", nargs="+", default=list(SKIN_METHODS), choices=list(SKIN_METHODS))
     trb.add_argument("--orientation", nargs="+", default=list(ORIENTATIONS), choices=list(ORIENTATIONS))

@@ -399,6 +399,14 @@ def target_check(df: pd.DataFrame, *, ours: str = "workbench") -> pd.DataFrame:
                                        "p95_%", "peer_p95_%", "p95_ratio", "auto_over_truth", "seconds", "x_nricp"])
 
 
+_REMESH_TEXT = (
+    "Remeshings: `decimate-0.4`, libigl's qslim to 40 % of the faces (about half of its vertices stay where "
+    "a body vertex was); `topology-notoes`, MPFB2's body without toes, whose 12272 vertices are all body "
+    "vertices (so every target vertex sits at a true source position, which a fit can lock onto); "
+    "`resample-notoes`, the same faces with every vertex moved along the surface off the body's vertices "
+    "(`datasets.resample_topology`; 0.11-0.12 % of the height away, median), moved like the `topology` "
+    "pair.\n")
+
 _TARGETS_INTRO = (
     "\n## Against the issue's targets\n\nPer pair: our mean and p95 error against the best peer's with the "
     "same landmarks (the lowest of the peers per column; target: ratio <= 0.5), our mean with automatic "
@@ -433,7 +441,7 @@ def _medians(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_modes=("truth", "auto"),
-                  shapes=None, remeshes=("decimate", "topology"), n_landmarks: int = 60, seed: int = 0,
+                  shapes=None, remeshes=("decimate", "topology", "resample"), n_landmarks: int = 60, seed: int = 0,
                   poses=("tpose",), posed_methods=POSED_METHODS, progress: bool = True,
                   repeats: int = 1) -> pd.DataFrame:
     """Run the benchmark and write ``correspondence.{csv,md}`` and the cumulative-error plot into `out`.
@@ -484,6 +492,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     with atomic_write(out / "correspondence.md") as fh:
         fh.write("# Correspondence benchmark\n\nMakeHuman default body (13380 vertices) -> shape variants, "
                  "remeshed and moved; errors in % of the target's height against the true positions.\n"
+                 f"{_REMESH_TEXT}\n"
                  f"Command: `workbench experiments correspondence{f' --repeats {repeats}' if repeats > 1 else ''}`.\n\n"
                  f"Started {started}; took {elapsed / 60:.1f} min. Load average (1, 5, 15 min) at the start "
                  f"({', '.join(f'{x:.2f}' for x in load_start)}), at the end ({', '.join(f'{x:.2f}' for x in load_end)}). "

@@ -5,6 +5,14 @@ every source vertex on the target is known: it is the same vertex on the
 variant. Remeshing the variant (quadric decimation, or another MPFB2
 topology carried onto the variant's shape) and moving it by a similarity
 gives a realistic target whose answer is still known.
+
+MPFB2's full-resolution topologies reuse the body's vertices (``notoes`` is the
+body without its toes: each of its 12272 vertices is a body vertex), and quadric
+decimation keeps about half of them in place, so on those targets many target
+vertices sit exactly at true source positions, which a method matching vertices
+to vertices can lock onto. :func:`resample_topology` moves every vertex of such
+a topology off the body's vertices, along the surface, so that no target vertex
+is a source vertex.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ from ..errors import WorkbenchError
 from ..model import Mesh
 
 __all__ = ["CorrespondencePair", "TARGET_SHAPES", "POSES", "correspondence_pair", "correspondence_pairs",
-           "decimate", "carry_topology", "posed_variant"]
+           "decimate", "carry_topology", "resample_topology", "posed_variant"]
 
 #: the benchmark's target shapes (MakeHuman macro parameters)
 TARGET_SHAPES = {
@@ -137,6 +145,82 @@ def carry_topology(topology: Mesh, base: Mesh, variant: Mesh) -> Mesh:
     return Mesh(V, topology.F, name=f"{topology.name}-on-{variant.name}")
 
 
+def resample_topology(topology: Mesh, base: Mesh, variant: Mesh, *, amount: float = 0.6,
+                      seed: int = 0) -> Mesh:
+    """Carry another topology onto a shape variant with its vertices moved off the base's vertices.
+
+    As :func:`carry_topology`, but each vertex of `topology` is first moved along
+    the surface of `base`: a vertex on a base vertex into one of that vertex's
+    faces (chosen at random), any other within its face, a random fraction in
+    ``[amount / 2, amount]`` of the way to the face's centroid. Where that turns a
+    face over or shrinks it below a tenth of its area on `variant` (against
+    :func:`carry_topology`'s), its vertices' moves are halved (up to 8 times, then
+    dropped), so the result is as valid a mesh as the carried topology.
+
+    Parameters
+    ----------
+    topology : Mesh
+        A mesh of the same body as `base` (``k`` vertices).
+    base : Mesh
+        The body (``n`` vertices) `topology` was made on.
+    variant : Mesh
+        A shape of `base` (the same faces).
+    amount : float, keyword-only
+        The largest move, as a fraction of the way to a face's centroid, in ``(0, 1]``.
+    seed : int, keyword-only
+        Seed of the random faces and fractions.
+
+    Returns
+    -------
+    Mesh
+        ``k`` vertices on `variant`'s surface with `topology`'s faces.
+
+    Examples
+    --------
+    >>> V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]); F = np.array([[0, 1, 2], [1, 3, 2]])
+    >>> m = Mesh(V, F)
+    >>> R = resample_topology(m, m, m.with_vertices(2 * V), seed=1)
+    >>> bool(np.all(np.linalg.norm(R.V[:, None] - 2 * V[None], axis=2).min(axis=1) > 0.1))
+    True
+    """
+    from ..geometry.closest import ClosestPointQuery, evaluate
+
+    if not (0.0 < float(amount) <= 1.0):
+        raise WorkbenchError(f"resample_topology: amount must be in (0, 1], got {amount}")
+    rng = np.random.default_rng(seed)
+    cp = ClosestPointQuery(base.V, base.F).query(topology.V)
+    faces, bary = cp.faces.copy(), cp.barycentric.copy()
+    corner = np.argmax(bary, axis=1)
+    on_vertex = bary[np.arange(len(bary)), corner] > 1.0 - 1e-9
+    # a random face of each base vertex that a topology vertex sits on
+    vertex = base.F[faces, corner]
+    incident = np.argsort(base.F.ravel(), kind="stable") // 3          # faces grouped by vertex
+    start = np.searchsorted(np.sort(base.F.ravel(), kind="stable"), vertex)
+    degree = np.bincount(base.F.ravel(), minlength=base.n_vertices)[vertex]
+    pick = incident[start + (rng.random(len(vertex)) * degree).astype(np.int64)]
+    faces = np.where(on_vertex, pick, faces)
+    home = np.where(on_vertex[:, None], (base.F[faces] == vertex[:, None]).astype(np.float64), bary)
+    fraction = rng.uniform(0.5 * amount, amount, size=len(faces))
+
+    def normals(P):
+        T = P[topology.F]
+        return np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+
+    reference = normals(evaluate(variant, cp.faces, cp.barycentric))       # the carried topology's faces
+    for attempt in range(20):
+        moved = (1.0 - fraction)[:, None] * home + (fraction / 3.0)[:, None]
+        now = normals(evaluate(variant, faces, moved))
+        bad = np.einsum("ij,ij->i", now, reference) <= 0.1 * np.einsum("ij,ij->i", reference, reference)
+        if not bad.any():
+            break
+        touched = np.unique(topology.F[bad])
+        fraction[touched] = 0.0 if attempt >= 8 else 0.5 * fraction[touched]
+    else:
+        raise WorkbenchError(f"resample_topology: {int(bad.sum())} faces of {topology.name} stay turned over "
+                             "or degenerate even unmoved")
+    return Mesh(evaluate(variant, faces, moved), topology.F, name=f"{topology.name}-resampled-on-{variant.name}")
+
+
 def _move(V: np.ndarray, seed: int) -> tuple[float, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     R = Rotation.from_euler("yxz", [rng.uniform(-60, 60), rng.uniform(-10, 10), rng.uniform(-10, 10)],
@@ -155,9 +239,11 @@ def correspondence_pair(shape: str, *, remesh: str = "decimate", fraction: float
     ----------
     shape : str
         A key of :data:`TARGET_SHAPES`, a preset name or a ``Shape.parse`` string.
-    remesh : {"decimate", "topology", "none"}
+    remesh : {"decimate", "topology", "resample", "none"}
         ``decimate``: the variant decimated to `fraction` of its faces;
         ``topology``: the MPFB2 topology `topology` carried onto the variant;
+        ``resample``: the same with every vertex moved off the body's vertices
+        (:func:`resample_topology`, seeded by `seed`);
         ``none``: the variant itself (same topology as the source).
     move : bool
         Apply a random similarity (rotation about up of +-60 deg, tilt +-10 deg,
@@ -178,17 +264,21 @@ def correspondence_pair(shape: str, *, remesh: str = "decimate", fraction: float
         target, came_from = decimate(variant, fraction)
     elif remesh == "topology":
         target = carry_topology(mh.load_topology(topology), mh.load_body_mesh(None), variant)
+    elif remesh == "resample":
+        target = resample_topology(mh.load_topology(topology), mh.load_body_mesh(None), variant, seed=seed)
     elif remesh == "none":
         target, came_from = variant, np.arange(variant.n_vertices)
     else:
-        raise WorkbenchError(f"correspondence_pair: remesh must be decimate, topology or none, got {remesh!r}")
+        raise WorkbenchError("correspondence_pair: remesh must be decimate, topology, resample or none, "
+                             f"got {remesh!r}")
     height = float(np.ptp(target.V[:, 1]))         # raised arms do not change it
     if move:
         s, R, t = _move(target.V, seed)
         target = target.with_vertices(s * target.V @ R.T + t)
         truth = s * truth @ R.T + t
         height *= s
-    name = f"{shape}/{remesh}" + (f"-{fraction:g}" if remesh == "decimate" else f"-{topology}" if remesh == "topology" else "")
+    name = f"{shape}/{remesh}" + (f"-{fraction:g}" if remesh == "decimate"
+                                  else f"-{topology}" if remesh in ("topology", "resample") else "")
     name += "" if pose == "rest" else f"/{pose}"
     target = dataclasses.replace(target, name=name)
     return CorrespondencePair(name, source, target, truth, height, came_from)
@@ -196,6 +286,15 @@ def correspondence_pair(shape: str, *, remesh: str = "decimate", fraction: float
 
 def correspondence_pairs(*, shapes=tuple(TARGET_SHAPES), remeshes=("decimate", "topology"), fraction: float = 0.4,
                          topology: str = "notoes", seed: int = 0) -> list[CorrespondencePair]:
-    """The benchmark's pairs: every shape with every remeshing."""
-    return [correspondence_pair(s, remesh=r, fraction=fraction, topology=topology, seed=seed + k)
-            for k, (s, r) in enumerate((s, r) for s in shapes for r in remeshes)]
+    """The benchmark's pairs: every shape with every remeshing.
+
+    Pair ``k`` of the shapes times the remeshings gets ``seed + k`` (its move), except that
+    a ``resample`` pair takes the seed its shape's ``topology`` pair has (or would have in its
+    place): the two targets are moved alike and differ only by the resampling, and adding
+    ``resample`` leaves the other pairs as they were.
+    """
+    slots = list(dict.fromkeys("topology" if r == "resample" else r for r in remeshes))
+    seeds = {(s, r): seed + k for k, (s, r) in enumerate((s, r) for s in shapes for r in slots)}
+    return [correspondence_pair(s, remesh=r, fraction=fraction, topology=topology,
+                                seed=seeds[s, "topology" if r == "resample" else r])
+            for s in shapes for r in remeshes]
