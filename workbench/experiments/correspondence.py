@@ -389,10 +389,10 @@ def target_check(df: pd.DataFrame, *, ours: str = "workbench") -> pd.DataFrame:
         g = peers.get_group((pair, mode))
         nricp = g[g.method.str.startswith("nricp")]
         truth = mine["mean_%"].get((pair, "truth"), np.nan) if mode == "auto" else np.nan
+        best_mean, best_p95 = g["mean_%"].min(), g["p95_%"].min()
         rows.append({"pair": pair, "landmarks": mode, "target_vertices": r.get("target_vertices", np.nan),
-                     "mean_%": r["mean_%"], "peer_mean_%": g["mean_%"].min(),
-                     "mean_ratio": r["mean_%"] / g["mean_%"].min(), "p95_%": r["p95_%"],
-                     "peer_p95_%": g["p95_%"].min(), "p95_ratio": r["p95_%"] / g["p95_%"].min(),
+                     "mean_%": r["mean_%"], "peer_mean_%": best_mean, "mean_ratio": r["mean_%"] / best_mean,
+                     "p95_%": r["p95_%"], "peer_p95_%": best_p95, "p95_ratio": r["p95_%"] / best_p95,
                      "auto_over_truth": r["mean_%"] / truth, "seconds": r["seconds"],
                      "x_nricp": nricp.x_ours.min() if len(nricp) else np.nan})
     return pd.DataFrame(rows, columns=["pair", "landmarks", "target_vertices", "mean_%", "peer_mean_%", "mean_ratio",

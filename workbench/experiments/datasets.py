@@ -194,9 +194,11 @@ def resample_topology(topology: Mesh, base: Mesh, variant: Mesh, *, amount: floa
     on_vertex = bary[np.arange(len(bary)), corner] > 1.0 - 1e-9
     # a random face of each base vertex that a topology vertex sits on
     vertex = base.F[faces, corner]
-    incident = np.argsort(base.F.ravel(), kind="stable") // 3          # faces grouped by vertex
-    start = np.searchsorted(np.sort(base.F.ravel(), kind="stable"), vertex)
-    degree = np.bincount(base.F.ravel(), minlength=base.n_vertices)[vertex]
+    flat = base.F.ravel()
+    order = np.argsort(flat, kind="stable")
+    incident = order // 3                                               # faces grouped by vertex
+    start = np.searchsorted(flat[order], vertex)
+    degree = np.bincount(flat, minlength=base.n_vertices)[vertex]
     pick = incident[start + (rng.random(len(vertex)) * degree).astype(np.int64)]
     faces = np.where(on_vertex, pick, faces)
     home = np.where(on_vertex[:, None], (base.F[faces] == vertex[:, None]).astype(np.float64), bary)
