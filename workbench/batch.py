@@ -780,6 +780,19 @@ def makehuman_source(motion: str = "walk"):
 
 
 # ======================================================================== CLI
+def add_source_arguments(p, *, required: bool) -> None:
+    """The rigged source's options, shared by ``workbench transfer`` and ``workbench batch``:
+    ``--source`` (a skinned Collada file), ``--skeleton``, ``--motion`` and ``--motion-names``."""
+    p.add_argument("--source", required=required, default=None,
+                   help="the rigged source: a skinned Collada file (.dae)")
+    p.add_argument("--skeleton", default=None, help="a BVH with the source's hierarchy and motion (optional)")
+    p.add_argument("--motion", default=None,
+                   help="a BVH motion (optional): of the source's skeleton, or of another one (a mocap clip), "
+                        "then played by bone directions")
+    p.add_argument("--motion-names", default=None, metavar="SRC=CLIP,...",
+                   help="source joints and the motion's joints that play them, where the names differ")
+
+
 def add_batch_parser(subparsers):
     """Add the ``batch`` subcommand to an argparse `subparsers` object (``set_defaults(func=cmd_batch)``).
 
@@ -794,13 +807,7 @@ def add_batch_parser(subparsers):
                     "target is reported and the others finish. Writes OUT/<target>/ per target and "
                     "OUT/summary.csv, OUT/summary.md. Exit status 0: all succeeded, 1: some targets failed, "
                     "2: nothing ran (bad arguments or inputs).")
-    p.add_argument("--source", default=None, help="the rigged source: a skinned Collada file (.dae)")
-    p.add_argument("--skeleton", default=None, help="a BVH with the source's hierarchy and motion (optional)")
-    p.add_argument("--motion", default=None,
-                   help="a BVH motion (optional): of the source's skeleton, or of another one (a mocap clip), "
-                        "then played by bone directions")
-    p.add_argument("--motion-names", default=None, metavar="SRC=CLIP,...",
-                   help="source joints and the motion's joints that play them, where the names differ")
+    add_source_arguments(p, required=False)
     p.add_argument("--targets", nargs="+", default=None, help="a folder of .obj/.dae meshes, or mesh files")
     lm = p.add_mutually_exclusive_group()
     lm.add_argument("--auto-landmarks", action="store_true", help="find landmarks automatically")

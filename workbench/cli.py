@@ -253,13 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_cmd_demo)
 
     tr = sub.add_parser("transfer", help="give a target mesh a source character's skeleton, skin and motion")
-    tr.add_argument("--source", required=True, help="the rigged source: a skinned Collada file (.dae)")
-    tr.add_argument("--skeleton", default=None, help="a BVH with the source's hierarchy and motion (optional)")
-    tr.add_argument("--motion", default=None,
-                    help="a BVH motion (optional): of the source's skeleton, or of another one (a mocap clip), "
-                         "then played by bone directions")
-    tr.add_argument("--motion-names", default=None, metavar="SRC=CLIP,...",
-                    help="source joints and the motion's joints that play them, where the names differ")
+    from .batch import add_source_arguments
+    add_source_arguments(tr, required=True)
     tr.add_argument("--target", required=True, help="the target mesh (.obj or .dae)")
     lm = tr.add_mutually_exclusive_group(required=True)
     lm.add_argument("--landmarks", default=None, help="landmark pairs (JSON)")
