@@ -440,6 +440,16 @@ def _medians(df: pd.DataFrame) -> pd.DataFrame:
     return df.groupby(["landmarks", "method"])[["seconds", "x_ours", "mean_%", "p95_%", "max_%"]].median().reset_index()
 
 
+def _table_section(df: pd.DataFrame, heading: str, targets_intro: str) -> str:
+    """Markdown: every run, the medians over pairs under `heading`, and the targets' table after
+    `targets_intro` (when the table has what :func:`target_check` needs)."""
+    out = _markdown(df) + f"\n{heading} Medians over pairs\n\n" + _markdown(_medians(df))
+    check = target_check(df)
+    if len(check):
+        out += targets_intro + _targets_text(check)
+    return out
+
+
 def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_modes=("truth", "auto"),
                   shapes=None, remeshes=("decimate", "topology", "resample"), n_landmarks: int = 60, seed: int = 0,
                   poses=("tpose",), posed_methods=POSED_METHODS, progress: bool = True,
@@ -501,25 +511,14 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
                  "the median over repeats; `peak_MiB`: its "
                  "peak resident memory growth (the kernel's high-water mark, `memory_method` in the CSV), "
                  "which costs no time, unlike tracemalloc.\n\n## Every run\n\n")
-        fh.write(_markdown(df))
-        fh.write("\n## Medians over pairs\n\n")
-        fh.write(_markdown(_medians(df)))
-        check = target_check(df)
-        if len(check):
-            fh.write(_TARGETS_INTRO)
-            fh.write(_targets_text(check))
+        fh.write(_table_section(df, "##", _TARGETS_INTRO))
         if len(posed):
             fh.write("\n## Targets in another pose\n\nThe source rests in MakeHuman's A-pose; each target is "
                      "the variant in a T-pose (upper arms raised to horizontal by its own rig's skin), "
                      "decimated to 40 % and moved. `workbench_unposed` is our pipeline without the posing "
                      "stage (`pose=\"none\"`). Also in `correspondence_posed.csv`.\n\n")
-            fh.write(_markdown(posed))
-            fh.write("\n### Medians over pairs\n\n")
-            fh.write(_markdown(_medians(posed)))
-            check = target_check(posed)
-            if len(check):
-                fh.write("\n### Against the issue's targets\n\nAs above, on the targets in another pose.\n\n")
-                fh.write(_targets_text(check))
+            fh.write(_table_section(posed, "###", "\n### Against the issue's targets\n\n"
+                                                     "As above, on the targets in another pose.\n\n"))
         where = _where_table(parts) if len(parts) else ""
         if where:
             fh.write("\n## Where the error lies\n\nOur method's mean error per body region (each source vertex "
