@@ -136,3 +136,18 @@ def test_automatic_landmarks_are_trusted_less_unless_mu3_is_given():
     assert given.fitting.params.mu3 == given.fitting_auto.params.mu3 == 3.0
     by_stage = Pipeline(cache=False, fitting={"mu3": 50.0})
     assert by_stage.fitting_auto.params.mu3 == 50.0
+
+
+def test_automatic_landmarks_pull_back_less_in_both_fits_unless_symmetric_is_given():
+    from workbench.pipeline import AUTO_SYMMETRIC, automatic_params
+    pipe = Pipeline(cache=False)
+    assert pipe.fitting.params.symmetric == 4.0 and pipe.fitting_refined.params.symmetric == 4.0
+    assert pipe.fitting_auto.params.symmetric == pipe.fitting_refined_auto.params.symmetric == AUTO_SYMMETRIC == 2.0
+    # the refit of automatic landmarks keeps its own landmark weight
+    assert pipe.fitting_refined_auto.params.mu3 == pipe.fitting_refined.params.mu3 == 1.0
+    # pairs found beforehand and passed with automatic_params() get the same fits as "auto"
+    pre = Pipeline(cache=False, **automatic_params())
+    assert pre.fitting.params.symmetric == pre.fitting_refined.params.symmetric == AUTO_SYMMETRIC
+    given = Pipeline(cache=False, symmetric=1.0)
+    assert {given.fitting.params.symmetric, given.fitting_auto.params.symmetric,
+            given.fitting_refined.params.symmetric, given.fitting_refined_auto.params.symmetric} == {1.0}

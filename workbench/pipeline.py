@@ -27,7 +27,7 @@ from .stages.posing import Posing, PosingParams, PosingResult
 from .stages.refinement import Refinement, RefinementParams
 
 __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams",
-           "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "automatic_params", "fitting_reference"]
+           "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "AUTO_SYMMETRIC", "automatic_params", "fitting_reference"]
 
 #: The fitting's landmark weight for automatic landmarks (when ``mu3`` is not given).
 #: They are good to about 0.7 % of the height (median, benchmark pairs), so they place
@@ -35,6 +35,14 @@ __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "A
 #: mu3 = 10 / 1 / 0.1 / 0.01 gave 0.44 / 0.41 / 0.29 / 0.19 % mean error (child),
 #: 0.37 / 0.34 / 0.27 / 0.29 (short thin woman), 0.34 / 0.29 / 0.24 / 0.25 (tall heavy man).
 AUTO_LANDMARK_MU3 = 0.1
+
+#: The fitting's backward closest-point weight for automatic landmarks (when ``symmetric`` is not
+#: given; given landmarks get ``FittingParams``' 4). Their fits slide along smooth limbs, and a
+#: stronger pull of target vertices on their nearest source vertices can lock a slid part a vertex
+#: ring off. On 21 benchmark pairs, 4 instead of 2 in the refit lowered the mean on 14 (median
+#: 0.1930 -> 0.1923 %) and raised it on 6 (the short thin woman T-posed 0.298 -> 0.302 %), but p95
+#: rose on 17; in both fits, the woman's other topology went 0.196 -> 0.218 %.
+AUTO_SYMMETRIC = 2.0
 
 #: The posing's threshold for automatic landmarks (when no posing parameter is given): each
 #: fit poses the source only when an aligned landmark is farther from its target than this
@@ -48,9 +56,10 @@ def automatic_params() -> dict:
     """What ``correspond(.., "auto")`` sets for landmarks it found, to pass with pairs found beforehand.
 
     >>> sorted(automatic_params())
-    ['mu3', 'pose_threshold', 'refine_passes']
+    ['mu3', 'pose_threshold', 'refine_passes', 'symmetric']
     """
-    return {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1, "pose_threshold": AUTO_POSE_THRESHOLD}
+    return {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1, "pose_threshold": AUTO_POSE_THRESHOLD,
+            "symmetric": AUTO_SYMMETRIC}
 
 
 @dataclass(frozen=True)
@@ -160,14 +169,19 @@ class Pipeline:
             dataclasses.replace(self.posing.params, pose_threshold=AUTO_POSE_THRESHOLD), cache=cache)
         self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
         self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
-        # automatic landmarks are estimates: the fit trusts them less unless told otherwise
-        self.fitting_auto = self.fitting if "mu3" in routed["fitting"] else Fitting(
-            dataclasses.replace(self.fitting.params, mu3=AUTO_LANDMARK_MU3), cache=cache)
+        # automatic landmarks are estimates: the fit trusts them less, and pulls back less, unless told otherwise
+        auto = {k: v for k, v in (("mu3", AUTO_LANDMARK_MU3), ("symmetric", AUTO_SYMMETRIC))
+                if k not in routed["fitting"]}
+        self.fitting_auto = Fitting(dataclasses.replace(self.fitting.params, **auto), cache=cache) if auto \
+            else self.fitting
         self.final = FinalModel(FinalModelParams(**routed["final"]), cache=cache)
         # estimated landmarks are refined from the first fit and fitted again, more strongly
         self.refinement = Refinement(RefinementParams(**routed["refinement"]), cache=cache)
         self.fitting_refined = Fitting(dataclasses.replace(self.fitting.params,
                                                            mu3=self.refinement.params.refine_mu3), cache=cache)
+        self.fitting_refined_auto = Fitting(dataclasses.replace(self.fitting_refined.params,
+                                                                symmetric=self.fitting_auto.params.symmetric),
+                                            cache=cache)
 
     def _landmarks(self, landmarks, source: Mesh, target: Mesh) -> tuple[Landmarks, dict]:
         t0 = time.perf_counter()
@@ -215,8 +229,8 @@ class Pipeline:
             ref, row = self._timed(self.refinement, "landmarks (refined)", lm, source, fit["final"].new_source, target)
             rows.append(row)
             refined = ref.landmarks
-            fit = self._fit(source, target, refined, self.fitting_refined, rows, " (refit)", posing,
-                            posed_reference=True)
+            refit = self.fitting_refined_auto if automatic else self.fitting_refined
+            fit = self._fit(source, target, refined, refit, rows, " (refit)", posing, posed_reference=True)
         timings = _timings(rows)
         timings["source_vertices"] = source.n_vertices
         timings["target_vertices"] = target.n_vertices
