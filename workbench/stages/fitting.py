@@ -96,9 +96,9 @@ class FittingParams:
         measured on the short thin woman (true landmarks): 0.233 -> 0.093 % mean
         error, 0.93 -> 0.28 % p95 (the ring and little fingers had swapped).
         The default 4 is for given landmarks: against 2, the mean error of 21
-        benchmark pairs with true landmarks (same pose and T-posed) fell on every one,
-        by 0.000-0.004 points (median 0.1088 -> 0.1072 %); p95 fell on 16 and rose
-        on 3, by at most 0.009 points.
+        benchmark pairs with true landmarks (same pose and T-posed) fell on 20 and
+        stayed on one (to 0.0001), by up to 0.004 points (median 0.1088 -> 0.1072 %);
+        p95 fell on 16 and rose on 3, by at most 0.009 points.
         :func:`workbench.correspond` keeps ``AUTO_SYMMETRIC`` = 2 for automatic
         landmarks unless it is given: with their slides a stronger backward pull
         can lock a part a vertex ring off, and 4 in the refit went both ways there.
