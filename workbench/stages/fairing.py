@@ -102,6 +102,12 @@ class FairingParams:
                 raise WorkbenchError(f"FairingParams.{name}: expected a non-negative number, got {v}")
         if self.form not in ("flow", "thesis"):
             raise WorkbenchError(f"FairingParams.form: expected 'flow' or 'thesis', got {self.form!r}")
+        if self.form == "flow":
+            # the flow's time step is 1 / (lambda1 (2 pi / wavelength)^4): both must be positive
+            for name in ("lambda1", "wavelength"):
+                if getattr(self, name) == 0:
+                    raise WorkbenchError(f"FairingParams.{name}: the flow needs a positive {name}, got 0 "
+                                         "(form='thesis' takes lambda1=0)")
         if self.solver not in ("lbfgs", "direct"):
             raise WorkbenchError(f"FairingParams.solver: expected 'lbfgs' or 'direct', got {self.solver!r}")
         if self.max_iterations < 1:
