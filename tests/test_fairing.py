@@ -99,6 +99,7 @@ def test_landmarks_are_pulled_together_and_the_loop_stops_when_they_stop_moving(
     (dict(lambda1=-1.0), "lambda1"), (dict(wavelength=float("nan")), "wavelength"),
     (dict(form="euler"), "form"), (dict(solver="cg"), "solver"), (dict(max_iterations=0), "max_iterations"),
     (dict(wavelength=0.0), "wavelength"), (dict(lambda1=0.0), "lambda1"),
+    (dict(form="thesis", thesis_lbfgs_iterations=0), "thesis_lbfgs_iterations"),
 ])
 def test_bad_parameters_are_refused(kwargs, match):
     with pytest.raises(WorkbenchError, match=match):

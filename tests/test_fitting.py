@@ -155,3 +155,19 @@ def test_late_reference_and_late_entries_are_validated():
     source, target, lm = _bent_tube_pair()
     with pytest.raises(WorkbenchError, match="late_reference mesh must have the faired source's topology"):
         Fitting(cache=False, max_iterations=1).run(source, target, lm, source, tube_mesh(rings=5, segments=8))
+
+
+def test_mu1_zero_is_refused_where_nothing_else_pins_the_fourth_vertices():
+    with pytest.raises(WorkbenchError, match="mu1"):
+        FittingParams(mu1=0.0)
+    assert FittingParams(mu1=0.0, regularizer="laplacian").mu1 == 0.0
+
+
+def test_a_singular_fitting_operator_is_an_error_naming_the_schedule_entry_and_iteration():
+    from workbench.stages.fitting import Fitting
+
+    source, target, lm = _bent_tube_pair()
+    # no smoothness and no closest points: seven landmarks cannot pin the tube's other vertices
+    with pytest.raises(WorkbenchError, match=r"fitting \(schedule 0, outer iteration 0\): factorize: .*singular"
+                                             r"|fitting \(schedule 0, outer iteration 0\): factorize: .*positive"):
+        Fitting(cache=False, regularizer="laplacian", mu1=0.0, mu2=0.0, max_iterations=1).run(source, target, lm)

@@ -151,3 +151,10 @@ def test_automatic_landmarks_pull_back_less_in_both_fits_unless_symmetric_is_giv
     given = Pipeline(cache=False, symmetric=1.0)
     assert {given.fitting.params.symmetric, given.fitting_auto.params.symmetric,
             given.fitting_refined.params.symmetric, given.fitting_refined_auto.params.symmetric} == {1.0}
+
+
+def test_a_fairing_that_collapses_the_meshes_stops_the_pipeline_with_the_reason(pair):
+    p, lm = pair
+    # a wavelength far above the body's size minimises the literal E_fair: both meshes shrink to a point
+    with pytest.raises(WorkbenchError, match=r"fairing: the faired source keeps .* of its area: the fairing collapsed"):
+        correspond(p.source, p.target, lm, cache=False, wavelength=1e12)

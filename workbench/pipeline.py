@@ -258,6 +258,7 @@ class Pipeline:
         # the fit starts from the posed source; its rest frames are the aligned source's, or the posed one's
         fa, row = self._timed(self.fairing, "fairing" + label, po.posed, target, lm)
         rows.append(row)
+        check_not_collapsed(fa, po.posed, target)
         reference = fitting_reference(al.aligned, po, trusted=posed_reference,
                                       max_strain=posing.params.pose_reference_strain)
         # posed rest frames for the stiff entries, the aligned source's for the last (FittingParams.late_entries)
@@ -269,6 +270,43 @@ class Pipeline:
         fm, row = self._timed(self.final, "final model" + label, fi.fitted, fa.faired_target, target)
         rows.append(row)
         return {"alignment": al, "posing": po, "fairing": fa, "fitting": fi, "final": fm}
+
+
+COLLAPSED_AREA = 1e-3
+"""A faired mesh keeping less than this fraction of its area has collapsed (see :func:`check_not_collapsed`)."""
+
+
+def check_not_collapsed(fairing: FairingResult, source: Mesh, target: Mesh) -> None:
+    """Raise a WorkbenchError where fairing left either mesh with less than :data:`COLLAPSED_AREA` of its area.
+
+    The literal E_fair's minimum is a point (``form="thesis"`` run long, or a
+    wavelength far above the body's size): the fairing stage returns it, as
+    notebook 03 shows, but the fitting cannot fit onto it, and its normalisation
+    to unit area would turn the point into a numerically singular system.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from workbench.model import Mesh
+    >>> from workbench.stages.fairing import FairingResult
+    >>> m = Mesh(np.eye(3), np.array([[0, 1, 2]]))
+    >>> point = m.with_vertices(np.zeros((3, 3)) + 1e-9 * np.eye(3))
+    >>> fa = FairingResult(faired_source=m, faired_target=point, energy=np.zeros(1),
+    ...                    landmark_motion=np.zeros(1), landmark_gap=np.zeros(1), iterations=1)
+    >>> check_not_collapsed(fa, m, m)
+    Traceback (most recent call last):
+    ...
+    workbench.errors.WorkbenchError: fairing: the faired target keeps 1e-18 of its area: the fairing collapsed it, \
+so there is nothing to fit (a smaller wavelength, or fewer thesis_lbfgs_iterations)
+    """
+    from .geometry.operators import vertex_areas
+
+    for what, faired, before in (("source", fairing.faired_source, source), ("target", fairing.faired_target, target)):
+        kept = float(vertex_areas(faired.V, faired.F).sum()) / float(vertex_areas(before.V, before.F).sum())
+        if not kept >= COLLAPSED_AREA:
+            raise WorkbenchError(f"fairing: the faired {what} keeps {kept:.2g} of its area: the fairing collapsed "
+                                 "it, so there is nothing to fit (a smaller wavelength, or fewer "
+                                 "thesis_lbfgs_iterations)")
 
 
 def fitting_reference(aligned: Mesh, posing: PosingResult, *, trusted: bool, max_strain: float) -> Mesh:

@@ -112,6 +112,10 @@ class FairingParams:
             raise WorkbenchError(f"FairingParams.solver: expected 'lbfgs' or 'direct', got {self.solver!r}")
         if self.max_iterations < 1:
             raise WorkbenchError("FairingParams.max_iterations: expected >= 1")
+        if self.thesis_lbfgs_iterations < 1:
+            # nlopt reads 0 or less as no limit, and the literal E_fair minimised to the end collapses
+            raise WorkbenchError("FairingParams.thesis_lbfgs_iterations: expected >= 1 (the thesis' early stop), "
+                                 f"got {self.thesis_lbfgs_iterations}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -195,7 +199,10 @@ class Fairing(Stage):
                                             name="proximity")
                 if factor is None:                               # the operator is the same every iteration
                     step = energy + proximity
-                    factor = solvers.factorize(step.A)
+                    try:
+                        factor = solvers.factorize(step.A)
+                    except WorkbenchError as exc:
+                        raise WorkbenchError(f"fairing (outer iteration {it}): {exc}") from None
                 else:                                            # so keep it: the solve is in closed form
                     step = step.with_linear_part(energy.B + proximity.B, energy.c + proximity.c,
                                                  terms=energy.terms + proximity.terms)

@@ -159,6 +159,9 @@ class FittingParams:
                 raise WorkbenchError(f"FittingParams.{name}: expected a non-negative number, got {v}")
         if self.mu2 == 0 and self.mu3 == 0:
             raise WorkbenchError("FittingParams: mu2 and mu3 cannot both be 0 (nothing pulls towards the target)")
+        if self.mu1 == 0 and self.regularizer == "deformation":
+            raise WorkbenchError("FittingParams.mu1: the deformation regulariser needs mu1 > 0 (its fourth "
+                                 "vertices have no other term), got 0; regularizer='laplacian' takes mu1=0")
         if self.solver not in ("lbfgs", "direct"):
             raise WorkbenchError(f"FittingParams.solver: expected 'lbfgs' or 'direct', got {self.solver!r}")
         if self.regularizer not in ("deformation", "laplacian"):
@@ -381,15 +384,18 @@ class Fitting(Stage):
                 B_c = np.zeros_like(X)                   # = I_n^T W targets, without expanding I_n^T W I_n again
                 B_c[:n] = w_closest[:, None] * targets
                 c_c = float(np.einsum("i,ij,ij->", w_closest, targets, targets))
+                where = f"fitting (schedule {stage_k}, outer iteration {it})"
                 if operator is None:
                     operator = fixed + Q(closest_A, B_c, c_c, terms=(closest,))
-                    if factor is None or factor.A.shape != operator.A.shape:
-                        factor = solvers.factorize(operator.A)
-                    elif factor.A is not operator.A:
-                        factor = factor.refactorized(operator.A)
+                    try:
+                        if factor is None or factor.A.shape != operator.A.shape:
+                            factor = solvers.factorize(operator.A)
+                        elif factor.A is not operator.A:
+                            factor = factor.refactorized(operator.A)
+                    except WorkbenchError as exc:
+                        raise WorkbenchError(f"{where}: {exc}") from None
                 energy = operator.with_linear_part(moving.B + B_c, moving.c + c_c, terms=moving.terms + (closest,),
                                                    name="E_fit")
-                where = f"fitting (schedule {stage_k}, outer iteration {it})"
                 if p.solver == "direct":
                     X_new, info = solvers.solve_direct(energy, factor=factor, stage=where)
                 else:
