@@ -284,7 +284,7 @@ def test_bad_input_is_refused(tube):
     with pytest.raises(WorkbenchError, match="sparse weights"):
         stage.run(c.mesh, c.skeleton, c.skin.weights.toarray(), c.mesh)
     for bad in (dict(w2=0.0), dict(w2=-1.0), dict(w1=-1.0), dict(w3=np.nan), dict(solver="x"),
-                dict(min_weight=1.0), dict(w1="1")):
+                dict(min_weight=1.0), dict(w1="1"), dict(tol=-1.0), dict(tol=np.nan), dict(tol=np.inf)):
         with pytest.raises(WorkbenchError):
             JointParams(**bad)
         with pytest.raises(WorkbenchError):

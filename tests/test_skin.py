@@ -284,6 +284,8 @@ def test_bad_meshes_and_params_raise(tube):
                 dict(angle_threshold=0.0), dict(angle_threshold=200.0), dict(filtering="yes")):
         with pytest.raises(WorkbenchError, match="SkinTransferParams"):
             SkinTransferParams(**bad)
+    with pytest.raises(WorkbenchError, match="distance_threshold: expected a finite number > 0, got inf"):
+        SkinTransferParams(distance_threshold=np.inf)
 
 
 def test_non_finite_output_is_caught(tube, monkeypatch):

@@ -93,6 +93,8 @@ class JointParams:
             raise WorkbenchError(f"JointParams.min_weight: expected a value in [0, 1), got {self.min_weight!r}")
         if self.solver not in ("lbfgs", "direct"):
             raise WorkbenchError(f"JointParams.solver: expected 'lbfgs' or 'direct', got {self.solver!r}")
+        if not (isinstance(self.tol, (int, float)) and np.isfinite(self.tol) and self.tol >= 0):
+            raise WorkbenchError(f"JointParams.tol: expected a non-negative number, got {self.tol!r}")
 
 
 @dataclass(frozen=True, eq=False)
