@@ -731,15 +731,15 @@ class SkinTransferParams:
         _check_k(self.max_influences, "SkinTransferParams.max_influences")
         if self.preset not in PRESETS:
             raise WorkbenchError(f"SkinTransferParams.preset: expected one of {PRESETS}, got {self.preset!r}")
-        for name, lo, hi in (("distance_threshold", 0.0, np.finfo(float).max), ("angle_threshold", 0.0, 180.0)):
+        for name, lo, hi, expected in (("distance_threshold", 0.0, np.inf, "a finite number > 0"),
+                                       ("angle_threshold", 0.0, 180.0, "a value in (0, 180]")):
             value = getattr(self, name)
             try:
                 x = float(value)
             except (TypeError, ValueError):
                 raise WorkbenchError(f"SkinTransferParams.{name}: expected a number, got {value!r}") from None
             if not (np.isfinite(x) and lo < x <= hi):
-                what = "a finite number > 0" if hi > 180.0 else f"a value in ({lo:g}, {hi:g}]"
-                raise WorkbenchError(f"SkinTransferParams.{name}: expected {what}, got {value!r}")
+                raise WorkbenchError(f"SkinTransferParams.{name}: expected {expected}, got {value!r}")
             object.__setattr__(self, name, x)
         object.__setattr__(self, "filtering", bool(self.filtering))
         object.__setattr__(self, "max_influences", int(self.max_influences))
