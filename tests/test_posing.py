@@ -187,6 +187,21 @@ def test_a_coarse_level_first_gets_nearer_the_rigid_pose_in_the_same_fine_steps(
     assert off_two < 0.4 * off_one                 # measured 0.056 against 0.270 (of a 4-long tube)
     assert two.residual.max() < 1e-5 * 4.0                           # the fine steps end on the handles
     assert two.differs and one.differs
+    # by default (pose_iterations=0) the carried coarse pose is the result: no step on the tube itself
+    carried = Posing(cache=False, pose_coarse=200).run(tube, target, lm)
+    assert carried.iterations == 0 and carried.coarse_iterations == two.coarse_iterations
+    assert carried.residual.max() < 0.1 * carried.residual_before.max()
+    # nearer the converged pose than 10 steps from rest, if not as near as 10 more after it
+    assert off_two < np.linalg.norm(carried.posed.V - ref.posed.V, axis=1).mean() < 0.6 * off_one  # 0.125
+
+
+def test_automatic_landmarks_keep_the_fine_posing_steps():
+    from workbench.pipeline import AUTO_POSE_ITERATIONS, Pipeline, automatic_params
+
+    pipe = Pipeline(cache=False)
+    assert pipe.posing.params.pose_iterations == 0 and pipe.posing_auto.params.pose_iterations == AUTO_POSE_ITERATIONS
+    assert Pipeline(cache=False, **automatic_params()).posing.params.pose_iterations == AUTO_POSE_ITERATIONS
+    assert Pipeline(cache=False, pose_iterations=3).posing_auto.params.pose_iterations == 3      # given: as given
 
 
 def test_a_pose_that_does_not_differ_skips_the_coarse_level():

@@ -51,15 +51,21 @@ AUTO_SYMMETRIC = 2.0
 #: estimated landmarks built their errors into the fit's start (short thin woman 0.193 -> 0.209 %).
 AUTO_POSE_THRESHOLD = 0.06
 
+#: ARAP steps on the source after the posing's coarse level, for automatic landmarks (given
+#: ones take ``PosingParams``' 0, the carried coarse pose). On six T-posed targets, 0 raised the
+#: automatic landmarks' median mean error 0.257 -> 0.278 % (the muscular man 0.234 -> 0.268 %):
+#: their refit's posed reference wants its handles in place.
+AUTO_POSE_ITERATIONS = 10
+
 
 def automatic_params() -> dict:
     """What ``correspond(.., "auto")`` sets for landmarks it found, to pass with pairs found beforehand.
 
     >>> sorted(automatic_params())
-    ['mu3', 'pose_threshold', 'refine_passes', 'symmetric']
+    ['mu3', 'pose_iterations', 'pose_threshold', 'refine_passes', 'symmetric']
     """
     return {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1, "pose_threshold": AUTO_POSE_THRESHOLD,
-            "symmetric": AUTO_SYMMETRIC}
+            "pose_iterations": AUTO_POSE_ITERATIONS, "symmetric": AUTO_SYMMETRIC}
 
 
 @dataclass(frozen=True)
@@ -164,9 +170,10 @@ class Pipeline:
         self.landmark_stage = AutoLandmarks(AutoLandmarksParams(**routed["landmarks"]), cache=cache)
         self.alignment = Alignment(AlignmentParams(**routed["alignment"]), cache=cache)
         self.posing = Posing(PosingParams(**routed["posing"]), cache=cache)
-        # estimated landmarks pose the fits' start only where the pose clearly differs
+        # estimated landmarks pose the fits' start only where the pose clearly differs, with the fine steps
         self.posing_auto = self.posing if routed["posing"] else Posing(
-            dataclasses.replace(self.posing.params, pose_threshold=AUTO_POSE_THRESHOLD), cache=cache)
+            dataclasses.replace(self.posing.params, pose_threshold=AUTO_POSE_THRESHOLD,
+                                pose_iterations=AUTO_POSE_ITERATIONS), cache=cache)
         self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
         self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
         # automatic landmarks are estimates: the fit trusts them less, and pulls back less, unless told otherwise
@@ -419,8 +426,9 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         ``pose_coarse``, ``pose_differs`` and ``pose_threshold`` set the posing
         (:mod:`workbench.stages.posing`); for ``"auto"`` it poses only when an aligned
         landmark is farther than ``AUTO_POSE_THRESHOLD`` of the target's diagonal from its
-        target, and the coarse level runs only where one is farther than ``pose_differs``
-        (the same 6 %). Where the pose differs and the posed source is nearly
+        target, and finishes the coarse level with ``AUTO_POSE_ITERATIONS`` steps on the
+        source (given landmarks keep the carried coarse pose). The coarse level runs only
+        where a landmark is farther than ``pose_differs`` (the same 6 %). Where the pose differs and the posed source is nearly
         isometric to the aligned one, given and refined landmarks' fits keep the posed source's
         rest frames (:func:`fitting_reference`).
 

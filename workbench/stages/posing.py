@@ -15,11 +15,15 @@ further. So the deformation is first solved on a coarse copy of the source
 (libigl ``qslim`` to ``pose_coarse`` vertices, up to ``pose_coarse_iterations``
 steps, each handle on its nearest coarse vertex), carried to the source (each
 vertex at its closest coarse point's image plus its offset, turned with that
-face) and finished there by ``pose_iterations`` steps, which also put the
-handles exactly in place. Measured on the T-posed short thin woman (true
-landmarks): the posed source 1.06 / 4.05 % of the height from its true positions
-(mean / p95) after 30 steps on the source alone, 0.61 / 1.52 % after 300, and
-0.54 / 1.45 % with the coarse level and 10 steps in about the time of the 30.
+face) and, for automatic landmarks, finished there by 10 steps
+(``pose_iterations``, set to ``pipeline.AUTO_POSE_ITERATIONS``), which also put
+the handles exactly in place. Measured on the
+T-posed short thin woman (true landmarks): the posed source 1.06 / 4.05 % of the
+height from its true positions (mean / p95) after 30 steps on the source alone,
+0.61 / 1.52 % after 300, and 0.54 / 1.45 % with the coarse level and 10 steps in
+about the time of the 30. Given landmarks keep the carried coarse pose (0 steps,
+the default): as the fitting's reference it fits better without the handles'
+local distortions (see ``PosingParams.pose_iterations``).
 
 A pose that does not differ (``pose_differs``: no aligned landmark farther
 from its target than 6 % of the target's diagonal, as on same-pose pairs) skips
@@ -95,8 +99,15 @@ class PosingParams:
         ``none``: the aligned source as it is (the thesis).
     pose_iterations : int
         Cap on the local/global steps of ARAP on the source itself after the
-        coarse level, taken five at a time; 0 leaves the carried coarse result
-        (the handles then only near their targets).
+        coarse level, taken five at a time. 0 (default) leaves the carried coarse
+        result, the handles only near their targets (up to 1.1 % of the height
+        off on the benchmark's T-posed targets): where the posed source gives the
+        fit its rest frames, steps that pin every handle exactly build the
+        landmarks' differences of shape into those frames as local distortions.
+        On six T-posed targets with true landmarks, 0 instead of 10 lowered the
+        mean error on 5 (median 0.1262 -> 0.1185 %, p95 0.431 -> 0.403; the old
+        heavy short woman 0.132 -> 0.143 %) and saved 0.16-0.23 s. Automatic
+        landmarks keep 10 (:data:`workbench.pipeline.AUTO_POSE_ITERATIONS`).
     pose_same_iterations : int
         The same cap where the pose does not differ (no coarse level; see
         ``pose_differs``): 3, since the handles move little (at least 1).
@@ -104,7 +115,7 @@ class PosingParams:
         Vertices of the coarse level (at least 100); a source of no more than
         twice as many takes the coarse level's steps on itself instead; 0: no
         coarse level (as before 2026-12-17: ``pose_iterations`` steps on the
-        source from its rest shape).
+        source from its rest shape, so it needs ``pose_iterations >= 1``).
     pose_coarse_iterations : int
         Cap on the steps of the coarse level, with the same stopping rule.
     pose_differs : float
@@ -128,7 +139,7 @@ class PosingParams:
     """
 
     pose: str = "arap"
-    pose_iterations: int = 10
+    pose_iterations: int = 0
     pose_same_iterations: int = 3
     pose_tol: float = 1e-3
     pose_threshold: float = 0.0
@@ -145,7 +156,8 @@ class PosingParams:
         if int(self.pose_same_iterations) < 1:
             raise WorkbenchError(f"posing: pose_same_iterations must be >= 1, got {self.pose_same_iterations}")
         if int(self.pose_coarse) == 0 and int(self.pose_iterations) == 0:
-            raise WorkbenchError("posing: no steps (pose_coarse=0 and pose_iterations=0); use pose='none'")
+            raise WorkbenchError("posing: no steps (pose_coarse=0 and pose_iterations=0, its default): give "
+                                 "pose_iterations >= 1 for steps on the source from its rest shape, or pose='none'")
         if int(self.pose_coarse) < 0 or (0 < int(self.pose_coarse) < 100):
             raise WorkbenchError(f"posing: pose_coarse must be 0 or >= 100 vertices, got {self.pose_coarse}")
         if int(self.pose_coarse_iterations) < 1:
