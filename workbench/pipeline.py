@@ -428,9 +428,9 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         landmark is farther than ``AUTO_POSE_THRESHOLD`` of the target's diagonal from its
         target, and finishes the coarse level with ``AUTO_POSE_ITERATIONS`` steps on the
         source (given landmarks keep the carried coarse pose). The coarse level runs only
-        where a landmark is farther than ``pose_differs`` (the same 6 %). Where the pose differs and the posed source is nearly
-        isometric to the aligned one, given and refined landmarks' fits keep the posed source's
-        rest frames (:func:`fitting_reference`).
+        where a landmark is farther than ``pose_differs`` (the same 6 %). Where the pose
+        differs and the posed source is nearly isometric to the aligned one, given and
+        refined landmarks' fits keep the posed source's rest frames (:func:`fitting_reference`).
 
     Returns
     -------

@@ -17,11 +17,10 @@ steps, each handle on its nearest coarse vertex), carried to the source (each
 vertex at its closest coarse point's image plus its offset, turned with that
 face) and, for automatic landmarks, finished there by 10 steps
 (``pose_iterations``, set to ``pipeline.AUTO_POSE_ITERATIONS``), which also put
-the handles exactly in place. Measured on the
-T-posed short thin woman (true landmarks): the posed source 1.06 / 4.05 % of the
-height from its true positions (mean / p95) after 30 steps on the source alone,
-0.61 / 1.52 % after 300, and 0.54 / 1.45 % with the coarse level and 10 steps in
-about the time of the 30. Given landmarks keep the carried coarse pose (0 steps,
+the handles exactly in place. Measured on the T-posed short thin woman (true
+landmarks): the posed source 1.06 / 4.05 % of the height from its true positions
+(mean / p95) after 30 steps on the source alone, 0.61 / 1.52 % after 300, and
+0.54 / 1.45 % with the coarse level and 10 steps in about the time of the 30. Given landmarks keep the carried coarse pose (0 steps,
 the default): as the fitting's reference it fits better without the handles'
 local distortions (see ``PosingParams.pose_iterations``).
 
