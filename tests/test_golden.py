@@ -116,7 +116,13 @@ def test_transfer_stages_match_their_golden_outputs():
     from workbench.transfer import transfer
 
     src = synthetic_character(n_frames=6)
-    target = _bent(src.mesh, 30.0)
+    bent = _bent(src.mesh, 30.0)
+    # every vertex moved by up to 5 % of the mean edge length: on the bent source itself each target
+    # vertex sits on a new-source vertex (a tie between its faces for the closest point) with the
+    # same area (a tie for the thesis' filtering), so a change of 1e-10 moved weights by 2e-3;
+    # moved, 1e-10 moves them by 3e-10
+    edge = float(np.linalg.norm(bent.V[bent.F[:, 0]] - bent.V[bent.F[:, 1]], axis=1).mean())
+    target = bent.with_vertices(bent.V + 0.05 * edge * np.random.default_rng(0).uniform(-1, 1, bent.V.shape))
     res = transfer(src, target, _pairs(src.mesh, target, 5), cache=False)
     size = float(np.ptp(target.V, axis=0).max())
     _check("transfer_tube", {
