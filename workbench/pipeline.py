@@ -306,10 +306,10 @@ def check_not_collapsed(fairing: FairingResult, source: Mesh, target: Mesh) -> N
     workbench.errors.WorkbenchError: fairing: the faired target keeps 1e-18 of its area: the fairing collapsed it, \
 so there is nothing to fit (a smaller wavelength, or fewer thesis_lbfgs_iterations)
     """
-    from .geometry.operators import vertex_areas
+    from .geometry.operators import face_areas
 
     for what, faired, before in (("source", fairing.faired_source, source), ("target", fairing.faired_target, target)):
-        kept = float(vertex_areas(faired.V, faired.F).sum()) / float(vertex_areas(before.V, before.F).sum())
+        kept = float(face_areas(faired.V, faired.F).sum()) / float(face_areas(before.V, before.F).sum())
         if not kept >= COLLAPSED_AREA:
             raise WorkbenchError(f"fairing: the faired {what} keeps {kept:.2g} of its area: the fairing collapsed "
                                  "it, so there is nothing to fit (a smaller wavelength, or fewer "

@@ -853,6 +853,11 @@ class _Tracker:
         return self.best_grad_norm / max(self.first_grad_norm or 0.0, np.finfo(float).tiny)
 
 
+def _released(z, grad):
+    """The objective a kept optimiser holds between solves (it never runs)."""
+    raise WorkbenchError("L-BFGS: a kept optimiser ran without an objective")
+
+
 def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor | None = None,
                    ftol_rel: float = 1e-12, xtol_rel: float = 0.0, maxeval: int = 10_000,
                    memory: int | None = None, gtol_rel: float = 1e-6, stage: str = "L-BFGS",
@@ -943,20 +948,28 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
     if preconditioner is not None:
         objective, back, z0 = _unit_hessian(objective, back, z0)
     tracker = _Tracker(objective, X0.shape, stage, callback, back)
-    opt = nlopt.opt(nlopt.LD_LBFGS, X0.size)
+    # a preconditioner serves every outer iteration of a fit: its optimiser is made once (nlopt's
+    # set-up of a 120k-variable LD_LBFGS costs 2 ms of the 13 ms a fitting solve spends in nlopt);
+    # popped while in use, so two threads never share one
+    opt = preconditioner.__dict__.pop("_nlopt", None) if preconditioner is not None else None
+    if opt is None or opt.get_dimension() != X0.size:
+        opt = nlopt.opt(nlopt.LD_LBFGS, X0.size)
     tracker.opt = opt
     opt.set_min_objective(tracker)
     opt.set_ftol_rel(float(ftol_rel))
     opt.set_xtol_rel(float(xtol_rel))
     opt.set_maxeval(int(maxeval))
-    if memory is not None:
-        opt.set_vector_storage(int(memory))
+    opt.set_vector_storage(0 if memory is None else int(memory))        # 0: nlopt's heuristic
     try:
         result = _run(opt, tracker, z0.ravel(), stage, gtol_rel)
     finally:
         # break the cycle opt -> objective (tracker) -> opt: the garbage collector cannot free
-        # nlopt's C++ object through it, which kept ~750 MB per MakeHuman transfer alive
+        # nlopt's C++ object through it, which kept ~750 MB per MakeHuman transfer alive; a kept
+        # optimiser lets go of the objective too (it holds the energy and the preconditioner)
         tracker.opt = None
+        opt.set_min_objective(_released)
+        if preconditioner is not None:
+            preconditioner._nlopt = opt
     if tracker.best_z is None:
         raise WorkbenchError(f"{stage}: nlopt stopped before evaluating the energy (result {result})")
     X = np.array(back(tracker.best_z.reshape(X0.shape)))

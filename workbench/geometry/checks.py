@@ -211,8 +211,10 @@ def _component_sizes(F: np.ndarray, n: int) -> np.ndarray:
 
 def _duplicate_faces(F: np.ndarray) -> np.ndarray:
     key = np.sort(F, axis=1)
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    return np.flatnonzero(first[inverse.ravel()] != np.arange(len(F)))
+    order = np.lexsort((key[:, 2], key[:, 1], key[:, 0]))      # stable: equal faces keep their order
+    k = key[order]
+    repeat = np.r_[False, np.all(k[1:] == k[:-1], axis=1)]     # all but the first of each equal run
+    return np.sort(order[repeat])                               # (np.unique(axis=0) took 4x as long)
 
 
 def _edge_findings(F: np.ndarray, n: int) -> dict:

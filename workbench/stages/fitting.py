@@ -30,6 +30,7 @@ stiffness schedule (``anneal``) the benchmark found no gain from the rotations
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -206,6 +207,10 @@ class FittingResult:
     seconds: float = 0.0
 
 
+#: threads of the backward pairs' nearest-vertex query (scipy's cKDTree ``workers``)
+_QUERY_THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
 def symmetric_targets(forward: np.ndarray, X: np.ndarray, Xt: np.ndarray, weight: float) -> np.ndarray:
     """``(n, 3)``: each source vertex's pull target, its closest point blended with the target
     vertices that have it as their nearest source vertex.
@@ -238,7 +243,8 @@ def symmetric_targets(forward: np.ndarray, X: np.ndarray, Xt: np.ndarray, weight
     n, nt = len(X), len(Xt)
     # a tree for one query: the unbalanced build takes half the time (1.4 vs 2.5 ms at 13k
     # vertices) and its query is as fast; dropping the compaction too makes the query slower
-    _, nearest = cKDTree(X, balanced_tree=False).query(Xt)
+    # two threads: 12.8 -> 7.6 ms for the 12272 vertices of the benchmark's other topology, 5353 as fast
+    _, nearest = cKDTree(X, balanced_tree=False).query(Xt, workers=_QUERY_THREADS)
     w = weight * n / nt
     count = np.bincount(nearest, minlength=n).astype(np.float64)
     back = np.stack([np.bincount(nearest, weights=Xt[:, k], minlength=n) for k in range(3)], axis=1)
