@@ -324,6 +324,34 @@ def test_exactly_preconditioned_quadratic_needs_no_solve_per_evaluation(method, 
         minimize_lbfgs(energy, X0[:, :2], preconditioner=factor)
 
 
+def test_a_preconditioner_keeps_its_optimiser_without_keeping_the_energy(fairing):
+    import gc
+    import weakref
+
+    energy, operator, X0 = fairing
+    factor = factorize(operator)
+    X1, first = minimize_lbfgs(energy, X0, preconditioner=factor, memory=3)
+    kept = factor._nlopt
+    # the kept optimiser gives what a fresh one does, with its own settings again (default storage)
+    X2, second = minimize_lbfgs(energy, X0, preconditioner=factor)
+    fresh = factorize(operator)
+    X3, third = minimize_lbfgs(energy, X0, preconditioner=fresh)
+    assert factor._nlopt is kept and kept.get_vector_storage() == 0
+    assert np.array_equal(X2, X3) and second.evaluations == third.evaluations
+    assert abs(first.energy - third.energy) <= 1e-9 * abs(third.energy)
+    # a solve of another size makes its own optimiser
+    half = QuadraticEnergy(sp.identity(len(X0), format="csr"), np.ones((len(X0), 2)), 0.0)
+    Xh, _ = minimize_lbfgs(half, np.zeros((len(X0), 2)), preconditioner=factorize(sp.identity(len(X0), format="csr")))
+    assert np.allclose(Xh, 1.0)
+    # between solves it holds no objective: an energy handed to it is freed once dropped
+    temporary = 1.0 * energy
+    watch = weakref.ref(temporary)
+    minimize_lbfgs(temporary.value_and_gradient, X0, preconditioner=factor)
+    del temporary
+    gc.collect()
+    assert watch() is None
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_refactorized_solves_the_new_matrix(method):
     A = random_spd(300, seed=3)
