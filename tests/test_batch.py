@@ -246,7 +246,8 @@ def test_cli_exit_codes_and_printed_failures(tube, cluster, tmp_path, capsys):
 
 def _worker_env(_):
     import os
-    return {k: os.environ.get(k) for k in ("MALLOC_TRIM_THRESHOLD_", "OPENBLAS_NUM_THREADS")}
+    return {k: os.environ.get(k) for k in ("MALLOC_TRIM_THRESHOLD_", "OPENBLAS_NUM_THREADS", "IGL_NUM_THREADS",
+                                           "WORKBENCH_NUM_THREADS")}
 
 
 def test_batch_workers_keep_glibc_dynamic_mmap_threshold(cluster):
@@ -261,9 +262,23 @@ def test_batch_workers_keep_glibc_dynamic_mmap_threshold(cluster):
         assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "65536"
     finally:
         os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
-    assert o.ok and o.value == {"MALLOC_TRIM_THRESHOLD_": None, "OPENBLAS_NUM_THREADS": "1"}
+    assert o.ok and o.value["MALLOC_TRIM_THRESHOLD_"] is None and o.value["OPENBLAS_NUM_THREADS"] == "1"
     (o,) = run_tasks(_worker_env, [0], scheduler=cluster, progress=False)   # the module's cluster, made alike
     assert o.value["MALLOC_TRIM_THRESHOLD_"] is None
+
+
+def test_local_workers_share_the_cores_for_libigl_and_our_queries(monkeypatch):
+    # two workers with two threads each on two cores cost a MakeHuman target 9.4 s against 7.3 s in process
+    from workbench.threads import usable_cores
+    monkeypatch.delenv("IGL_NUM_THREADS", raising=False)
+    monkeypatch.delenv("WORKBENCH_NUM_THREADS", raising=False)
+    share = str(max(1, usable_cores() // 2))
+    out = run_tasks(_worker_env, [0, 1], n_workers=2, progress=False)
+    assert all(o.ok for o in out)
+    assert {(o.value["IGL_NUM_THREADS"], o.value["WORKBENCH_NUM_THREADS"]) for o in out} == {(share, share)}
+    monkeypatch.setenv("IGL_NUM_THREADS", "7")                          # a user's own setting reaches the workers
+    (o,) = run_tasks(_worker_env, [0], n_workers=2, progress=False)
+    assert o.value["IGL_NUM_THREADS"] == "7" and o.value["WORKBENCH_NUM_THREADS"] == share
 
 
 def test_run_tasks_still_isolates_and_orders():

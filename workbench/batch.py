@@ -39,6 +39,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .errors import WorkbenchError
+from .threads import worker_env
 
 __all__ = ["Outcome", "run_tasks", "SourceSpec", "batch_transfer", "load_target", "compare_outputs",
            "makehuman_variants", "add_batch_parser", "cmd_batch", "run_batch_args", "numpy_friendly_workers",
@@ -109,7 +110,10 @@ def run_tasks(fn: Callable, items: Sequence, *, labels: Sequence[str] | None = N
     n_workers : int, keyword-only
         Worker processes of the local cluster; ``0`` runs in this process, sequentially.
     threads_per_worker : int, keyword-only
-        Threads per worker (1: the numerical libraries use their own threads).
+        Threads per worker (1: the numerical libraries use their own threads). The
+        local cluster's workers share the cores for those: each sets ``IGL_NUM_THREADS``
+        and ``WORKBENCH_NUM_THREADS`` to ``cores // n_workers`` unless this process's
+        environment has them (:func:`workbench.threads.worker_env`).
     progress : bool, keyword-only
         Show a progress bar (tqdm.auto: a widget in notebooks, text in a terminal).
     desc : str, keyword-only
@@ -151,10 +155,11 @@ def run_tasks(fn: Callable, items: Sequence, *, labels: Sequence[str] | None = N
     if scheduler is None:
         # no dashboard; the scheduler's remaining HTTP routes on a free port, not 8787 (no warning when
         # another cluster runs)
+        # each worker gets its share of the cores for libigl's and our own threads (workbench.threads)
         with numpy_friendly_workers():           # no MALLOC_TRIM_THRESHOLD_: 1.8x slower numpy otherwise
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=threads_per_worker, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR, memory_limit=memory_limit,
-                                   scheduler_kwargs={"dashboard_address": ":0"})
+                                   scheduler_kwargs={"dashboard_address": ":0"}, env=worker_env(n_workers))
         client = Client(cluster)
     else:
         try:

@@ -30,7 +30,6 @@ stiffness schedule (``anneal``) the benchmark found no gain from the rotations
 from __future__ import annotations
 
 import dataclasses
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,6 +41,7 @@ from ..geometry.closest import ClosestPointQuery
 from ..geometry.deformation import deformation_gradient_operator, face_adjacency, fourth_vertices
 from ..geometry.operators import laplace_beltrami, laplacian, normalization, vertex_areas
 from ..model import Landmarks, Mesh
+from ..threads import num_threads
 from .base import Stage
 from .fairing import landmark_matrix
 
@@ -207,10 +207,6 @@ class FittingResult:
     seconds: float = 0.0
 
 
-#: threads of the backward pairs' nearest-vertex query (scipy's cKDTree ``workers``)
-_QUERY_THREADS = max(1, min(2, os.cpu_count() or 1))
-
-
 def symmetric_targets(forward: np.ndarray, X: np.ndarray, Xt: np.ndarray, weight: float) -> np.ndarray:
     """``(n, 3)``: each source vertex's pull target, its closest point blended with the target
     vertices that have it as their nearest source vertex.
@@ -243,8 +239,9 @@ def symmetric_targets(forward: np.ndarray, X: np.ndarray, Xt: np.ndarray, weight
     n, nt = len(X), len(Xt)
     # a tree for one query: the unbalanced build takes half the time (1.4 vs 2.5 ms at 13k
     # vertices) and its query is as fast; dropping the compaction too makes the query slower
-    # two threads: 12.8 -> 7.6 ms for the 12272 vertices of the benchmark's other topology, 5353 as fast
-    _, nearest = cKDTree(X, balanced_tree=False).query(Xt, workers=_QUERY_THREADS)
+    # two threads: 12.8 -> 7.6 ms for the 12272 vertices of the benchmark's other topology, 5353 as fast;
+    # a batch worker takes its share of the cores (workbench.threads)
+    _, nearest = cKDTree(X, balanced_tree=False).query(Xt, workers=num_threads())
     w = weight * n / nt
     count = np.bincount(nearest, minlength=n).astype(np.float64)
     back = np.stack([np.bincount(nearest, weights=Xt[:, k], minlength=n) for k in range(3)], axis=1)
