@@ -27,6 +27,8 @@ def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     assert ours["s_fitting"] > 0 and ours.n_landmarks == 60 and ours["lr_swap_%"] == 0
     text = (tmp_path / "correspondence.md").read_text()
     assert "Started " in text and "Load average" in text and "median of 2 runs" in text and "`x_ours`" in text
+    from workbench.experiments.timing import machine_facts
+    assert f"Machine: cpu {machine_facts()['cpu']}, cores " in text     # seconds from another CPU are not comparable
     assert "`workbench experiments correspondence --repeats 2`" in text
     assert "| child/decimate-0.4 | truth | workbench |" in text
     assert "## Against the issue's targets" in text

@@ -55,6 +55,7 @@ from ..metrics import correspondence_errors, cumulative_curve, errors_by_label, 
 from ..model import Landmarks, Mesh, SurfacePoint
 from .datasets import CorrespondencePair, correspondence_pairs
 from .memory import PeakMemory
+from .timing import machine_line
 
 __all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark",
            "target_check", "METHODS", "POSED_METHODS", "REGIONS", "PEERS"]
@@ -506,6 +507,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
                  f"Command: `workbench experiments correspondence{f' --repeats {repeats}' if repeats > 1 else ''}`.\n\n"
                  f"Started {started}; took {elapsed / 60:.1f} min. Load average (1, 5, 15 min) at the start "
                  f"({', '.join(f'{x:.2f}' for x in load_start)}), at the end ({', '.join(f'{x:.2f}' for x in load_end)}). "
+                 f"Machine: {machine_line()}. "
                  f"`seconds`: the method's wall time alone, the stage cache off ({_runs_text(repeats)}); `x_ours`: its "
                  "seconds over ours in the same repeat (paired, so a slow hour of the shared machine cancels), "
                  "the median over repeats; `peak_MiB`: its "

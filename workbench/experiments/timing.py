@@ -833,6 +833,18 @@ def machine_facts() -> dict:
     return facts
 
 
+def machine_line(keys=("cpu", "cores", "RAM", "python", "numpy", "scipy", "nlopt", "libigl")) -> str:
+    """One line of :func:`machine_facts` for a report's header: ``"cpu ..., cores 2, ..."``.
+
+    Examples
+    --------
+    >>> machine_line(("cores",)).startswith("cores ")
+    True
+    """
+    f = machine_facts()
+    return ", ".join(f"{k} {f[k]}" for k in keys if k in f)
+
+
 # ------------------------------------------------------------------ plots
 def _plot(runs: pd.DataFrame, columns: list, title: str, path: Path) -> None:
     import matplotlib

@@ -45,6 +45,7 @@ import scipy.sparse as sp
 from .._files import atomic_write
 from ..metrics import weight_errors
 from .tables import markdown_table
+from .timing import machine_line
 from ..errors import WorkbenchError
 
 __all__ = ["SKIN_METHODS", "ORIENTATIONS", "run_pair", "run_benchmark", "bone_angles", "mocap_motion"]
@@ -247,13 +248,6 @@ def _markdown(df: pd.DataFrame, summary: pd.DataFrame, machine: str, mocap: pd.D
     return "\n".join(lines)
 
 
-def _machine() -> str:
-    from .timing import machine_facts
-    f = machine_facts()
-    return ", ".join(f"{k} {f[k]}" for k in ("cpu", "cores", "RAM", "python", "numpy", "scipy", "nlopt", "libigl")
-                     if k in f)
-
-
 def run_benchmark(*, out: str | Path = "reports", shapes=None, remeshes=("decimate", "topology"),
                   correspondences=("ours", "exact"), skin_methods=SKIN_METHODS, orientations=ORIENTATIONS,
                   rig: str = "default", n_landmarks: int = 60, seed: int = 0, cache=True,
@@ -310,5 +304,5 @@ def run_benchmark(*, out: str | Path = "reports", shapes=None, remeshes=("decima
         with atomic_write(out / "transfer_mocap.csv") as fh:
             clip.to_csv(fh, index=False)
     with atomic_write(out / "transfer.md") as fh:
-        fh.write(_markdown(df, summary, _machine(), clip))
+        fh.write(_markdown(df, summary, machine_line(), clip))
     return df, summary
