@@ -61,6 +61,7 @@ import pandas as pd
 from .._files import atomic_write
 from ..errors import WorkbenchError
 from ..model import Character, Landmarks, Mesh
+from ..threads import usable_cores
 from .memory import PeakMemory, proc_kib
 
 __all__ = [
@@ -811,10 +812,8 @@ def machine_facts() -> dict:
                     break
     except OSError:
         facts["cpu"] = platform.processor() or "?"
-    try:
-        facts["cores usable"] = str(len(os.sched_getaffinity(0)))
-    except AttributeError:
-        pass
+    if hasattr(os, "sched_getaffinity"):
+        facts["cores usable"] = str(usable_cores())
     kib = _meminfo_kib("MemTotal")
     facts["RAM"] = f"{kib / 2**20:.1f} GiB" if kib else "?"
     facts["python"] = platform.python_version()
