@@ -76,10 +76,11 @@ def test_correspondence_stages_match_their_golden_outputs(tube_pair):
     from workbench.pipeline import correspond
 
     source, target, lm = tube_pair
-    # pose_differs low enough that the bent tube counts as another pose: posing, the posed
-    # reference and the aligned source's late rest frames are all exercised
-    res = correspond(source, target, lm, cache=False, pose_differs=0.005)
-    assert res.posing.differs
+    # pose_differs low enough that the bent tube counts as another pose, so that the posing's
+    # coarse level runs; its posed tube strains too much to be the reference (0.16 > 0.08), and the
+    # aligned source's rest frames are asked for (the landmark-shaped ones have their own case below)
+    res = correspond(source, target, lm, cache=False, pose_differs=0.005, rest_frames="aligned")
+    assert res.posing.differs and res.reference is None
     size = float(np.ptp(target.V, axis=0).max())
     _check("correspondence_tube", {
         "alignment_aligned": res.aligned.V,
@@ -91,6 +92,23 @@ def test_correspondence_stages_match_their_golden_outputs(tube_pair):
         "fitting_distance": res.fitting.distance,
         "fitting_iterations": np.array([res.fitting.iterations]),
         "final_new_source": res.new_source.V,       # (its faces could flip on an edge with rounding)
+    }, size)
+
+
+def test_landmark_shaped_rest_frames_match_their_golden_outputs(tube_pair):
+    from workbench.pipeline import correspond
+
+    source, target, lm = tube_pair
+    # the default: where the aligned source would give the rest frames, the landmark-shaped ones do
+    res = correspond(source, target, lm, cache=False)
+    assert res.reference is not None
+    size = float(np.ptp(target.V, axis=0).max())
+    _check("reference_tube", {
+        "reference_stiff": res.reference.stiff.V,
+        "reference_late": res.reference.late.V,
+        "fitting_fitted": res.fitted.V,
+        "fitting_iterations": np.array([res.fitting.iterations]),
+        "final_new_source": res.new_source.V,
     }, size)
 
 

@@ -31,7 +31,8 @@ def test_pipeline_improves_on_alignment_and_lands_on_target(pair):
     assert new["mean"] < 0.25 and new["p95"] < 0.7          # measured 0.141 / 0.398
     assert res.new_source.n_vertices == p.source.n_vertices
     assert np.array_equal(res.new_source.F, p.source.F)
-    assert list(res.timings["stage"]) == ["landmarks", "alignment", "posing", "fairing", "fitting", "final model"]
+    assert list(res.timings["stage"]) == ["landmarks", "alignment", "posing", "fairing", "reference", "fitting",
+                                          "final model"]
     assert np.all(np.isfinite(res.new_source.V))
 
 
@@ -74,11 +75,11 @@ def test_cache_returns_stored_result_and_reruns_only_changed_stages(pair, tmp_pa
     first = pipe.run(p.source, p.target, lm)
     assert not first.timings["cached"].any()
     second = Pipeline(cache=tmp_path).run(p.source, p.target, lm)
-    assert second.timings.set_index("stage").loc[["alignment", "posing", "fairing", "fitting", "final model"],
-                                                 "cached"].all()
+    assert second.timings.set_index("stage").loc[["alignment", "posing", "fairing", "reference", "fitting",
+                                                  "final model"], "cached"].all()
     assert np.array_equal(second.new_source.V, first.new_source.V)
     changed = Pipeline(cache=tmp_path, mu1=2.0).run(p.source, p.target, lm).timings.set_index("stage")["cached"]
-    assert changed["alignment"] and changed["posing"] and changed["fairing"]
+    assert changed["alignment"] and changed["posing"] and changed["fairing"] and changed["reference"]
     assert not changed["fitting"] and not changed["final model"]
     # a same-pose pair: its posing steps are pose_same_iterations
     reposed = Pipeline(cache=tmp_path, pose_same_iterations=5).run(p.source, p.target, lm)

@@ -316,5 +316,10 @@ def test_a_posed_reference_leaves_the_last_schedule_entry_to_the_aligned_source(
     pipeline.correspond(source, target, lm, cache=False, pose_differs=0.005, late_entries=0)
     assert seen[0][1] is None
     seen.clear()
-    pipeline.correspond(source, target, lm, cache=False, pose_differs=0.005, pose="none")
+    pipeline.correspond(source, target, lm, cache=False, pose_differs=0.005, pose="none", rest_frames="aligned")
     assert seen[0][1] is None
+    # without posing the aligned source would be the reference: the landmark-shaped frames take its place
+    seen.clear()
+    res = pipeline.correspond(source, target, lm, cache=False, pose_differs=0.005, pose="none")
+    (reference, late), = seen
+    assert reference is res.reference.stiff and late is res.reference.late

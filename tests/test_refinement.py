@@ -125,11 +125,13 @@ def test_pipeline_refits_with_refined_pairs_and_reports_both_fits():
     res = correspond(p.source, p.target, noisy, cache=False, mu3=0.1, refine_passes=1)
     assert list(res.timings["stage"]) == ["landmarks", "alignment", "posing", "fairing", "fitting", "final model",
                                           "landmarks (refined)", "alignment (refit)", "posing (refit)",
-                                          "fairing (refit)", "fitting (refit)", "final model (refit)"]
+                                          "fairing (refit)", "reference (refit)", "fitting (refit)",
+                                          "final model (refit)"]
     assert res.landmarks is noisy and len(res.refined_landmarks) == len(noisy) + 200
     from workbench.pipeline import stage_seconds
     seconds = stage_seconds(res.timings)                     # the refit's rows added to their stage's
-    assert list(seconds) == ["landmarks", "alignment", "posing", "fairing", "fitting", "final model"]
+    # the first fit of provisional pairs keeps the aligned frames: the refit brings the reference row
+    assert list(seconds) == ["landmarks", "alignment", "posing", "fairing", "fitting", "final model", "reference"]
     t = res.timings.set_index("stage")["seconds"]
     assert seconds["fitting"] == pytest.approx(t["fitting"] + t["fitting (refit)"])
     assert seconds["landmarks"] == pytest.approx(t["landmarks"] + t["landmarks (refined)"])

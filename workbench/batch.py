@@ -194,8 +194,8 @@ def run_tasks(fn: Callable, items: Sequence, *, labels: Sequence[str] | None = N
 _MESH_SUFFIXES = (".obj", ".dae")
 _SUMMARY_FILES = ("summary.csv", "summary.md")
 #: the stages of TransferResult.timings, in order, as summary columns ``seconds_<stage>``
-STAGES = ("landmarks", "alignment", "posing", "fairing", "fitting", "final_model", "joints", "orientation", "motion",
-          "skin", "assemble")
+STAGES = ("landmarks", "alignment", "posing", "fairing", "reference", "fitting", "final_model", "joints", "orientation",
+          "motion", "skin", "assemble")
 
 
 @dataclass(frozen=True)

@@ -145,8 +145,8 @@ def _cmd_demo(args) -> int:
     return 0
 
 
-_CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment", "posing", "fairing", "fitting",
-                "final model")
+_CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment", "posing", "fairing", "reference",
+                "fitting", "final model")
 
 
 def _cmd_transfer(args) -> int:

@@ -25,9 +25,12 @@ from .stages.fairing import Fairing, FairingParams, FairingResult
 from .stages.fitting import Fitting, FittingParams, FittingResult
 from .stages.posing import Posing, PosingParams, PosingResult
 from .stages.refinement import Refinement, RefinementParams
+from .stages.reference import Reference, ReferenceParams, ReferenceResult
 
 __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams",
-           "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "AUTO_SYMMETRIC", "automatic_params", "fitting_reference"]
+           "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "AUTO_SYMMETRIC", "LANDMARK_LATE_ENTRIES",
+           "LANDMARK_LATE_ITERATIONS", "automatic_params",
+           "fitting_reference"]
 
 #: The fitting's landmark weight for automatic landmarks (when ``mu3`` is not given).
 #: They are good to about 0.7 % of the height (median, benchmark pairs), so they place
@@ -58,14 +61,32 @@ AUTO_POSE_THRESHOLD = 0.06
 AUTO_POSE_ITERATIONS = 10
 
 
+#: Schedule entries that take the smooth landmark-shaped rest frames (``ReferenceResult.late``) where
+#: the fit has them (given landmarks on a target in the source's pose), unless ``late_entries`` is
+#: given. Measured on four pairs (true landmarks, mean / p95 %, 30 outer iterations at most): 1 entry
+#: gave the resampled tall heavy man 0.0945 / 0.305 and the resampled child 0.130 / 0.359; 2 entries
+#: 0.0939 / 0.301 and 0.127 / 0.349; 3 lost the tall heavy man's gain (0.106 / 0.345).
+LANDMARK_LATE_ENTRIES = 2
+
+#: Cap on the outer iterations of each of those entries, unless ``late_iterations`` is given. They
+#: stop on the movement tolerance after 13-20: with 20 or 30 the results are the same (45-53 outer
+#: iterations in all). 10 cost accuracy for about 0.6 s: the decimated child 0.1027 / 0.280 ->
+#: 0.1035 / 0.286, the resampled child 0.127 / 0.352 -> 0.128 / 0.357, the resampled short thin woman
+#: 0.115 / 0.415 -> 0.118 / 0.422, the decimated old heavy short woman 0.121 / 0.352 -> 0.127 / 0.418.
+LANDMARK_LATE_ITERATIONS = 20
+
+
 def automatic_params() -> dict:
     """What ``correspond(.., "auto")`` sets for landmarks it found, to pass with pairs found beforehand.
 
+    Automatic landmarks keep the aligned source's rest frames (``rest_frames="aligned"``, see
+    :mod:`workbench.stages.reference`): frames shaped by their pairs would carry those pairs' errors.
+
     >>> sorted(automatic_params())
-    ['mu3', 'pose_iterations', 'pose_threshold', 'refine_passes', 'symmetric']
+    ['mu3', 'pose_iterations', 'pose_threshold', 'refine_passes', 'rest_frames', 'symmetric']
     """
     return {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1, "pose_threshold": AUTO_POSE_THRESHOLD,
-            "pose_iterations": AUTO_POSE_ITERATIONS, "symmetric": AUTO_SYMMETRIC}
+            "pose_iterations": AUTO_POSE_ITERATIONS, "symmetric": AUTO_SYMMETRIC, "rest_frames": "aligned"}
 
 
 @dataclass(frozen=True)
@@ -117,6 +138,9 @@ class CorrespondenceResult:
         The pairs of the last refit (:mod:`workbench.stages.refinement`), None without one.
     first_fit : Mesh or None
         The first fit's new source when refits followed it, else None.
+    reference : ReferenceResult or None
+        The last fit's landmark-shaped rest frames (:mod:`workbench.stages.reference`), None where
+        it kept the aligned or the posed source's.
     """
 
     new_source: Mesh
@@ -134,10 +158,11 @@ class CorrespondenceResult:
     first_fit: Mesh | None = None
     posed: Mesh | None = None
     posing: PosingResult | None = None
+    reference: ReferenceResult | None = None
 
 
-_STAGE_PARAMS = {"alignment": AlignmentParams, "posing": PosingParams, "fairing": FairingParams, "fitting": FittingParams,
-                 "final": FinalModelParams,
+_STAGE_PARAMS = {"alignment": AlignmentParams, "posing": PosingParams, "reference": ReferenceParams,
+                 "fairing": FairingParams, "fitting": FittingParams, "final": FinalModelParams,
                  "landmarks": AutoLandmarksParams, "refinement": RefinementParams}
 
 
@@ -175,7 +200,12 @@ class Pipeline:
             dataclasses.replace(self.posing.params, pose_threshold=AUTO_POSE_THRESHOLD,
                                 pose_iterations=AUTO_POSE_ITERATIONS), cache=cache)
         self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
+        self.reference = Reference(ReferenceParams(**routed["reference"]), cache=cache)
         self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
+        # the smooth landmark-shaped rest frames serve the last LANDMARK_LATE_ENTRIES, capped at
+        # LANDMARK_LATE_ITERATIONS outer iterations each, where these are not given
+        self._late = {k: v for k, v in (("late_entries", LANDMARK_LATE_ENTRIES),
+                                        ("late_iterations", LANDMARK_LATE_ITERATIONS)) if k not in routed["fitting"]}
         # automatic landmarks are estimates: the fit trusts them less, and pulls back less, unless told otherwise
         auto = {k: v for k, v in (("mu3", AUTO_LANDMARK_MU3), ("symmetric", AUTO_SYMMETRIC))
                 if k not in routed["fitting"]}
@@ -229,7 +259,7 @@ class Pipeline:
         # landmarks that a refit will re-estimate (automatic ones, or any with refine_passes > 0) are
         # provisional: their fit keeps the aligned source's rest frames; the last fit's may be the posed ones
         fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing,
-                        posed_reference=not automatic and passes == 0)
+                        posed_reference=not automatic and passes == 0, given=not automatic)
         first, refined = None, None
         for k in range(passes):
             first = fit["final"].new_source if first is None else first
@@ -237,7 +267,8 @@ class Pipeline:
             rows.append(row)
             refined = ref.landmarks
             refit = self.fitting_refined_auto if automatic else self.fitting_refined
-            fit = self._fit(source, target, refined, refit, rows, " (refit)", posing, posed_reference=True)
+            fit = self._fit(source, target, refined, refit, rows, " (refit)", posing, posed_reference=True,
+                            given=not automatic)
         timings = _timings(rows)
         timings["source_vertices"] = source.n_vertices
         timings["target_vertices"] = target.n_vertices
@@ -245,10 +276,11 @@ class Pipeline:
         return CorrespondenceResult(new_source=fm.new_source, aligned=al.aligned, faired_source=fa.faired_source,
                                     faired_target=fa.faired_target, fitted=fi.fitted, landmarks=lm,
                                     alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings,
-                                    refined_landmarks=refined, first_fit=first, posed=po.posed, posing=po)
+                                    refined_landmarks=refined, first_fit=first, posed=po.posed, posing=po,
+                                    reference=fit["reference"])
 
     def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str,
-             posing: Posing, *, posed_reference: bool) -> dict:
+             posing: Posing, *, posed_reference: bool, given: bool) -> dict:
         """Alignment, posing, fairing, fitting and final model with these landmarks; appends the timing rows.
 
         With `posed_reference` (given landmarks that no refit follows, or refined ones; not raw
@@ -256,7 +288,10 @@ class Pipeline:
         differs (``PosingResult.differs``), the posed source is the fitting's reference (rest frames),
         so that the stiff steps do not pull the limbs back towards the source's pose; otherwise the
         aligned source is: raw automatic handles distort the posed mesh, and on a pose that does not
-        differ the posed mesh adds only the handles' distortions.
+        differ the posed mesh adds only the handles' distortions. Where the aligned source would be
+        the reference of `given` landmarks (or pairs refined from them) whose fit no refit follows,
+        the landmark-shaped frames of :mod:`workbench.stages.reference` replace it (``rest_frames``),
+        the smooth one for the last :data:`LANDMARK_LATE_ENTRIES`.
         """
         al, row = self._timed(self.alignment, "alignment" + label, source, target, lm)
         rows.append(row)
@@ -268,15 +303,24 @@ class Pipeline:
         check_not_collapsed(fa, po.posed, target)
         reference = fitting_reference(al.aligned, po, trusted=posed_reference,
                                       max_strain=posing.params.pose_reference_strain)
-        # posed rest frames for the stiff entries, the aligned source's for the last (FittingParams.late_entries)
+        late, rf = al.aligned, None
+        if (reference is al.aligned and given and posed_reference
+                and self.reference.params.rest_frames == "landmarks"):
+            rf, row = self._timed(self.reference, "reference" + label, al.aligned, target, lm)
+            rows.append(row)
+            reference, late = rf.stiff, rf.late
+            if self._late:
+                fitting = Fitting(dataclasses.replace(fitting.params, **self._late), cache=fitting.cache)
+        # posed or landmark-shaped rest frames for the stiff entries, the aligned source's or the smooth
+        # landmark-shaped ones for the last (FittingParams.late_entries)
         inputs = (fa.faired_source, fa.faired_target, lm, reference)
         if reference is not al.aligned and fitting.params.late_entries:
-            inputs += (al.aligned,)
+            inputs += (late,)
         fi, row = self._timed(fitting, "fitting" + label, *inputs)
         rows.append(row)
         fm, row = self._timed(self.final, "final model" + label, fi.fitted, fa.faired_target, target)
         rows.append(row)
-        return {"alignment": al, "posing": po, "fairing": fa, "fitting": fi, "final": fm}
+        return {"alignment": al, "posing": po, "fairing": fa, "fitting": fi, "final": fm, "reference": rf}
 
 
 COLLAPSED_AREA = 1e-3
@@ -332,7 +376,9 @@ def fitting_reference(aligned: Mesh, posing: PosingResult, *, trusted: bool, max
     (same-pose pairs 0.070 -> 0.090 %); between MakeHuman and CesiumMan (strain 0.151)
     the handles force a change of proportions into the posed mesh and it cost 2 points
     of body parts. Where it is the posed source, the fit's last schedule entry takes the
-    aligned source's rest frames (``FittingParams.late_entries``).
+    aligned source's rest frames (``FittingParams.late_entries``). Where it is the aligned
+    source and the landmarks are given, :class:`Pipeline` replaces it by the landmark-shaped
+    frames of :mod:`workbench.stages.reference` (``rest_frames``).
 
     Examples
     --------

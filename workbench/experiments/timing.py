@@ -72,7 +72,7 @@ __all__ = [
 
 #: the default source sizes (vertices): decimated body, the body itself, subdivided
 SIZES = (1000, 2000, 4000, 8000, 13380, 27000, 53514)
-CORRESPONDENCE_STAGES = ("landmarks", "alignment", "posing", "fairing", "fitting", "final model")
+CORRESPONDENCE_STAGES = ("landmarks", "alignment", "posing", "fairing", "reference", "fitting", "final model")
 TRANSFER_STAGES = ("joints", "orientation", "motion", "skin", "assemble")
 STAGES = CORRESPONDENCE_STAGES + TRANSFER_STAGES
 #: the correspondence benchmark's peers (:func:`workbench.experiments.correspondence.peer_correspondence`)

@@ -125,8 +125,10 @@ class FittingParams:
         landmarks 0.228-0.325 -> 0.213-0.319 % mean, better on all six. From the
         last two entries on: mixed (the tall heavy man's p95 0.48 -> 0.39, the
         short thin woman's 0.49 -> 0.50); from the second: worse (median mean
-        0.131 -> 0.154 %). Same-pose targets are not affected (their reference is
-        the aligned source).
+        0.131 -> 0.154 %). On same-pose targets with given landmarks the pipeline
+        passes the landmark-shaped frames of :mod:`workbench.stages.reference`
+        instead, their smooth ones as ``late_reference`` for the last
+        ``pipeline.LANDMARK_LATE_ENTRIES`` = 2 entries.
     late_iterations : int
         Cap on the outer iterations of each late entry (30; ``max_iterations``
         for the others): with the weak late stiffness the posed frames' slides
