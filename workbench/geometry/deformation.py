@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from ..errors import WorkbenchError
 
-__all__ = ["fourth_vertices", "deformation_gradient_operator", "face_adjacency"]
+__all__ = ["fourth_vertices", "deformation_gradient_operator", "face_adjacency", "gradient_difference_operator"]
 
 
 def fourth_vertices(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -80,3 +80,36 @@ def face_adjacency(F: np.ndarray) -> np.ndarray:
     key, face = key[order], face[order]
     same = np.flatnonzero(key[1:] == key[:-1])
     return np.stack([face[same], face[same + 1]], axis=1)
+
+
+def gradient_difference_operator(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, int]:
+    """The linear map from unknowns ``Y = [X; X4]`` to ``T_f - T_g`` over the edge-adjacent face pairs.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Rest vertices.
+    F : (m, 3) int64
+        Triangles.
+
+    Returns
+    -------
+    D : (3 p, n + m) scipy csr float64
+        Row block ``k`` holds the transposed difference of pair ``k``'s gradients
+        (:func:`face_adjacency`, :func:`deformation_gradient_operator`), so that
+        ``||D Y||^2 / p`` is the smoothness ``1/p sum_{f~g} ||T_f - T_g||_F^2``.
+    p : int
+        The number of pairs.
+
+    Examples
+    --------
+    >>> V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]); F = np.array([[0, 1, 2], [1, 3, 2]])
+    >>> D, p = gradient_difference_operator(V, F)
+    >>> p, D.shape, bool(np.allclose(D @ np.vstack([V, fourth_vertices(V, F)]), 0))
+    (1, (3, 6), True)
+    """
+    adj = face_adjacency(F)
+    p = len(adj)
+    pairs = sp.csr_matrix((np.r_[np.ones(p), -np.ones(p)], (np.r_[np.arange(p), np.arange(p)], adj.T.ravel())),
+                          shape=(p, len(F)))
+    return (sp.kron(pairs, sp.identity(3)) @ deformation_gradient_operator(V, F)).tocsr(), p

@@ -30,7 +30,7 @@ import scipy.sparse as sp
 
 from .. import solvers
 from ..errors import WorkbenchError
-from .deformation import deformation_gradient_operator, face_adjacency, fourth_vertices
+from .deformation import fourth_vertices, gradient_difference_operator
 from .operators import face_areas
 
 __all__ = ["smooth_gradient_fit", "face_scales", "scaled_poisson", "biharmonic_offsets"]
@@ -104,13 +104,9 @@ def smooth_gradient_fit(V, F, S, P, *, weight: float = 10.0) -> np.ndarray:
     centre = V.mean(axis=0)
     scale = float(np.sqrt(face_areas(V, F).sum()))
     U, Q = (V - centre) / scale, (P - centre) / scale
-    adj = face_adjacency(F)
-    pairs = len(adj)
+    op, pairs = gradient_difference_operator(U, F)
     if pairs == 0:
         raise WorkbenchError("smooth_gradient_fit: the mesh has no two faces sharing an edge")
-    D = sp.csr_matrix((np.r_[np.ones(pairs), -np.ones(pairs)], (np.r_[np.arange(pairs), np.arange(pairs)],
-                                                                adj.T.ravel())), shape=(pairs, m))
-    op = (sp.kron(D, sp.identity(3)) @ deformation_gradient_operator(U, F)).tocsr()
     Q_ = solvers.QuadraticEnergy.least_squares
     smooth = Q_(op, np.zeros((op.shape[0], 3)), weights=np.full(op.shape[0], 1.0 / pairs), name="smoothness")
     S_pad = sp.hstack([S, sp.csr_matrix((S.shape[0], m))]).tocsr()

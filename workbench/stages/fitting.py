@@ -38,7 +38,7 @@ import scipy.sparse as sp
 from .. import solvers
 from ..errors import WorkbenchError
 from ..geometry.closest import ClosestPointQuery
-from ..geometry.deformation import deformation_gradient_operator, face_adjacency, fourth_vertices
+from ..geometry.deformation import fourth_vertices, gradient_difference_operator
 from ..geometry.operators import laplace_beltrami, laplacian, normalization, vertex_areas
 from ..model import Landmarks, Mesh
 from ..threads import num_threads
@@ -284,11 +284,7 @@ class _RestFrames:
         self.L = self.Lap = self.delta0 = self.weights = None
         if p.regularizer == "deformation":
             # 1/P sum over edge-adjacent face pairs of ||T_f - T_g||^2, linear in [x; fourth vertices]
-            adj = face_adjacency(F)
-            P = len(adj)
-            Dp = sp.csr_matrix((np.r_[np.ones(P), -np.ones(P)], (np.r_[np.arange(P), np.arange(P)], adj.T.ravel())),
-                               shape=(P, len(F)))
-            op = (sp.kron(Dp, sp.identity(3)) @ deformation_gradient_operator(Xr, F)).tocsr()
+            op, P = gradient_difference_operator(Xr, F)
             self.unit = Q.least_squares(op, np.zeros((op.shape[0], 3)), weights=np.full(op.shape[0], 1.0 / P),
                                         name="smoothness")
         else:
