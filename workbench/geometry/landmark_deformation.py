@@ -31,19 +31,9 @@ import scipy.sparse as sp
 from .. import solvers
 from ..errors import WorkbenchError
 from .deformation import fourth_vertices, gradient_difference_operator
-from .operators import face_areas
+from .operators import face_areas, mesh_arrays
 
 __all__ = ["smooth_gradient_fit", "face_scales", "scaled_poisson", "biharmonic_offsets"]
-
-
-def _mesh(V, F, what: str) -> tuple[np.ndarray, np.ndarray]:
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3 or not np.all(np.isfinite(V)):
-        raise WorkbenchError(f"{what}: V: expected finite values of shape (n, 3), got {V.shape}")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or F.min() < 0 or F.max() >= len(V):
-        raise WorkbenchError(f"{what}: F: expected (m, 3) indices into {len(V)} vertices, got shape {F.shape}")
-    return V, F
 
 
 def _minimize(energy: solvers.QuadraticEnergy, X0: np.ndarray, stage: str) -> np.ndarray:
@@ -93,7 +83,7 @@ def smooth_gradient_fit(V, F, S, P, *, weight: float = 10.0) -> np.ndarray:
     >>> bool(np.allclose(X, V @ A.T + 1.0, atol=1e-6))
     True
     """
-    V, F = _mesh(V, F, "smooth_gradient_fit")
+    V, F = mesh_arrays(V, F, what="smooth_gradient_fit")
     S = sp.csr_matrix(S, dtype=np.float64)
     P = np.asarray(P, dtype=np.float64)
     n, m = len(V), len(F)
@@ -127,8 +117,8 @@ def face_scales(V, X, F) -> np.ndarray:
     >>> face_scales(V, 2 * V, [[0, 1, 2]]).tolist()
     [2.0]
     """
-    V, F = _mesh(V, F, "face_scales")
-    X, _ = _mesh(X, F, "face_scales")
+    V, F = mesh_arrays(V, F, what="face_scales")
+    X, _ = mesh_arrays(X, F, what="face_scales")
     if X.shape != V.shape:
         raise WorkbenchError(f"face_scales: X {X.shape} must have V's shape {V.shape}")
     a = face_areas(V, F)
@@ -163,7 +153,7 @@ def scaled_poisson(V, F, scales) -> np.ndarray:
     """
     import igl
 
-    V, F = _mesh(V, F, "scaled_poisson")
+    V, F = mesh_arrays(V, F, what="scaled_poisson")
     s = np.asarray(scales, dtype=np.float64)
     if s.shape != (len(F),) or not np.all(np.isfinite(s)) or np.any(s <= 0):
         raise WorkbenchError(f"scaled_poisson: scales: expected {len(F)} positive factors, got shape {s.shape}")
@@ -208,7 +198,7 @@ def biharmonic_offsets(V, F, handles, offsets) -> np.ndarray:
     """
     import igl
 
-    V, F = _mesh(V, F, "biharmonic_offsets")
+    V, F = mesh_arrays(V, F, what="biharmonic_offsets")
     b = np.asarray(handles, dtype=np.int64)
     D = np.asarray(offsets, dtype=np.float64)
     if b.ndim != 1 or len(b) == 0 or len(np.unique(b)) != len(b) or b.min() < 0 or b.max() >= len(V):
