@@ -171,3 +171,32 @@ def test_a_singular_fitting_operator_is_an_error_naming_the_schedule_entry_and_i
     with pytest.raises(WorkbenchError, match=r"fitting \(schedule 0, outer iteration 0\): factorize: .*singular"
                                              r"|fitting \(schedule 0, outer iteration 0\): factorize: .*positive"):
         Fitting(cache=False, regularizer="laplacian", mu1=0.0, mu2=0.0, max_iterations=1).run(source, target, lm)
+
+
+def test_anderson_acceleration_takes_fewer_outer_iterations_to_the_same_fit():
+    from workbench.assets.synthetic import tube_mesh
+    from workbench.model import Landmarks, SurfacePoint
+    from workbench.stages.fitting import Fitting
+
+    source = tube_mesh(rings=17, segments=12)
+    V = np.array(source.V)
+    target = source.with_vertices(np.c_[V[:, 0] * 1.3 + 0.1 * V[:, 1] ** 2, V[:, 1] * 1.1, V[:, 2] * 1.2])
+    picks = [0, 50, 100, 150, 200]
+    lm = Landmarks([SurfacePoint.at_vertex(source, i) for i in picks],
+                   [SurfacePoint.at_vertex(target, (i + 3) % source.n_vertices) for i in picks])
+    run = lambda **kw: Fitting(cache=False, anneal=(1.0, 0.1), max_iterations=100, tol=1e-7, **kw).run(
+        source, target, lm, source)
+    plain, fast = run(), run(anderson=3)
+    assert fast.iterations < plain.iterations                    # measured 21 -> 18
+    size = np.ptp(target.V, axis=0).max()
+    assert np.abs(fast.fitted.V - plain.fitted.V).max() < 1e-3 * size
+    assert fast.distance[-1] < 1.01 * plain.distance[-1]
+    direct = run(anderson=3, solver="direct")                   # the same iteration with direct solves
+    assert direct.iterations == fast.iterations
+    assert np.abs(direct.fitted.V - fast.fitted.V).max() < 1e-6 * size
+    off = run(anderson=3, anderson_entries=0)                    # no entry accelerated: the plain fit
+    assert np.array_equal(off.fitted.V, plain.fitted.V)
+    for name in ("anderson", "anderson_entries"):
+        for bad in (-1, 1.5, True):
+            with pytest.raises(WorkbenchError, match=name):
+                FittingParams(**{name: bad})

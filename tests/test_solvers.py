@@ -324,6 +324,27 @@ def test_exactly_preconditioned_quadratic_needs_no_solve_per_evaluation(method, 
         minimize_lbfgs(energy, X0[:, :2], preconditioner=factor)
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_a_remembered_image_spares_the_change_of_variables(method, fairing, monkeypatch):
+    energy, _, X0 = fairing
+    factor = factorize(energy.A, method=method)
+    X, _ = minimize_lbfgs(energy, X0, preconditioner=factor)
+    Y = factor.image_of(X)                                  # the solve's own result: known
+    assert Y is not None and np.allclose(Y, factor.apply_R(X), rtol=1e-9, atol=1e-12 * np.abs(Y).max())
+    assert factor.image_of(X + 1.0) is None
+    X2 = 0.5 * (X + X0)                                     # a combination: its image is the same one of the images
+    factor.remember(X2, 0.5 * (Y + factor.apply_R(X0)))
+    calls = []
+    monkeypatch.setattr(type(factor), "apply_R", lambda self, Z: calls.append(1) or Factor.apply_R(self, Z))
+    _, info = minimize_lbfgs(energy, X2, preconditioner=factor)
+    assert not calls                                         # started from the remembered Y
+    assert np.isclose(info.energies[0], energy.value(X2), rtol=1e-9)
+    with pytest.raises(WorkbenchError, match="remember"):
+        factor.remember(X2, Y[:, :2])
+    with pytest.raises(WorkbenchError, match="remember"):
+        factor.remember(X2[:-1], Y[:-1])
+
+
 def test_a_preconditioner_keeps_its_optimiser_without_keeping_the_energy(fairing):
     import gc
     import weakref

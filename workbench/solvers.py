@@ -403,6 +403,23 @@ class Factor:
         ordering and symbolic analysis (only the numeric factorisation is redone)."""
         return factorize(A, method=self.method)
 
+    def remember(self, X, Y) -> None:
+        """Record that ``Y = R X``, known to the caller (a linear combination of earlier solves'
+        results, say): :func:`minimize_lbfgs` started at ``X`` then skips :meth:`apply_R`."""
+        X, Y = np.array(X, dtype=np.float64), np.array(Y, dtype=np.float64)
+        if X.shape != Y.shape or X.ndim != 2 or X.shape[0] != self.n:
+            raise WorkbenchError(f"Factor.remember: expected two ({self.n}, d) arrays, got {X.shape} and {Y.shape}")
+        self._last = (X, Y)
+
+    def image_of(self, X) -> np.ndarray | None:
+        """``R X`` if it is known without a solve (``X`` is the last solve's result or was
+        :meth:`remember`-ed), else None."""
+        memo = getattr(self, "_last", None)
+        X = np.asarray(X)
+        if memo is not None and memo[0].shape == X.shape and np.array_equal(memo[0], X):
+            return memo[1]
+        return None
+
     def _check(self, X, what: str) -> tuple[np.ndarray, bool]:
         X = np.asarray(X, dtype=np.float64)
         vector = X.ndim == 1
@@ -918,8 +935,8 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
     (True, True)
     """
     X0 = np.array(X0, dtype=np.float64)
-    memo = getattr(preconditioner, "_last", None)            # X0 = the last solve's result: its Y is known
-    known_y = memo[1] if memo is not None and memo[0].shape == X0.shape and np.array_equal(memo[0], X0) else None
+    # X0 = the last solve's result (or a remembered point): its Y is known
+    known_y = preconditioner.image_of(X0) if preconditioner is not None else None
     if X0.ndim != 2 or X0.size == 0:
         raise WorkbenchError(f"{stage}: X0: expected shape (n, d), got {X0.shape}")
     if not np.all(np.isfinite(X0)):

@@ -36,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .. import solvers
+from ..acceleration import Anderson
 from ..errors import WorkbenchError
 from ..geometry.closest import ClosestPointQuery
 from ..geometry.deformation import fourth_vertices, gradient_difference_operator
@@ -85,9 +86,10 @@ class FittingParams:
         Stop when no vertex moved more than ``tol`` (units of sqrt(area)).
     distance_rtol : float
         Also leave a schedule entry (after two solves) when the mean distance to B_t
-        fell by less than this fraction in an outer iteration; 0 (default) runs
-        every entry to ``max_iterations``: 0.005 saved 10-25 % of the time and cost
-        up to 0.06 points of p95 error on the benchmark's pairs.
+        fell by less than this fraction in an outer iteration; 0 (default) leaves
+        only where it rose (on the benchmark's pairs that ends about a quarter of the
+        late entries, the others end on ``tol``): 0.005 saved 10-25 % of the time and
+        cost up to 0.06 points of p95 error on the benchmark's pairs.
     solver : {"lbfgs", "direct"}
     symmetric : float
         Weight of the backward closest points (target vertex -> nearest source
@@ -137,6 +139,23 @@ class FittingParams:
         50 0.099-0.137 (the child 0.157 / 0.145 / 0.138 / 0.136, the slim woman
         0.131 / 0.123 / 0.118 / 0.113); automatic landmarks with 30: 0.206-0.305
         against 0.213-0.319 with 10.
+    anderson : int
+        Anderson acceleration of the outer iterations (:class:`workbench.acceleration.Anderson`,
+        this window; 0, the default: off) in the first ``anderson_entries`` schedule
+        entries. Each entry is a fixed-point iteration (closest points, then a solve);
+        the extrapolation from the last maps moves further per iteration, and an
+        extrapolated point whose residual grows is thrown away. The ``distance_rtol``
+        rule is not applied in an accelerated entry (extrapolated points' distances
+        rise and fall). Measured on 18 pairs with true landmarks (the benchmark's nine
+        same-pose and three T-posed, six of three held-out shapes; 2026-12-22), window
+        3 against off (887 outer iterations): in the first two entries 837 iterations,
+        p95 better on 7 pairs and worse on 10 (by at most 0.007 points); in all four
+        994 iterations, mean error better on 12 and worse on 4, p95 better on 12 and
+        worse on 5 (by at most 0.012; mean p95 of the 18 0.323 -> 0.316 %): accelerated
+        entries no longer end where the mean distance rose, so they run longer. It buys
+        accuracy with time, not time: off by default (ARCHITECTURE, "Anderson acceleration").
+    anderson_entries : int
+        How many leading schedule entries ``anderson`` accelerates (2).
     """
 
     mu1: float = 1.0
@@ -154,6 +173,8 @@ class FittingParams:
     landmark_anneal: bool = True
     late_entries: int = 1
     late_iterations: int = 30
+    anderson: int = 0
+    anderson_entries: int = 2
 
     def __post_init__(self):
         for name in ("mu1", "mu2", "mu3", "tol", "symmetric", "distance_rtol"):
@@ -172,7 +193,7 @@ class FittingParams:
                                  f"got {self.regularizer!r}")
         if self.max_iterations < 1:
             raise WorkbenchError("FittingParams.max_iterations: expected >= 1")
-        for name, low in (("late_entries", 0), ("late_iterations", 1)):
+        for name, low in (("late_entries", 0), ("late_iterations", 1), ("anderson", 0), ("anderson_entries", 0)):
             v = getattr(self, name)
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < low:
                 raise WorkbenchError(f"FittingParams.{name}: expected an integer >= {low}, got {v!r}")
@@ -365,11 +386,14 @@ class Fitting(Stage):
             # once per schedule entry (CHOLMOD reusing the first entry's ordering and analysis)
             operator = None
             cap = caps[stage_k]
+            acc = Anderson(p.anderson) if p.anderson and stage_k < p.anderson_entries else None
+            plain = X                                   # the last solve's result (X may be extrapolated)
             for _k in range(cap):
                 if cp is None:
                     cp = query.nearest(X[:n])
                     distances.append(float(np.sqrt(cp[0]).mean()) * norm.scale)
-                if _k >= 2 and distances[-2] - distances[-1] < p.distance_rtol * distances[-1]:
+                # (not where extrapolated points come and go: the safeguard judges those)
+                if acc is None and _k >= 2 and distances[-2] - distances[-1] < p.distance_rtol * distances[-1]:
                     pbar.update(cap - _k)
                     break                              # this stiffness has matched what it can
                 targets = cp[1]
@@ -406,6 +430,15 @@ class Fitting(Stage):
                 energies.append(float(info.energy))
                 infos.append(info)
                 moved = float(np.linalg.norm(X_new[:n] - X[:n], axis=1).max())
+                if acc is not None and moved >= p.tol:
+                    if acc.rejects(X, X_new):               # the extrapolation overshot: back to the last map
+                        X_new = plain
+                        acc.reset()
+                    else:
+                        plain = X_new
+                        X_new = acc.step(X, X_new, image=factor.image_of(X_new))
+                        if acc.image is not None:            # R X of the combination, known without a solve
+                            factor.remember(X_new, acc.image)
                 X, cp = X_new, None
                 progress.report("fitting", it, total, energies[-1])
                 pbar.update(1)
@@ -413,7 +446,10 @@ class Fitting(Stage):
                 it += 1
                 if moved < p.tol:
                     pbar.update(cap - 1 - _k)
+                    plain = X
                     break
+            if acc is not None and plain is not X:        # an entry ends on a solve's result, not on an extrapolation
+                X, cp = plain, None
         pbar.close()
         X = X[:n]
         if cp is None:
