@@ -4,18 +4,20 @@ The fitting's outer iterations are such an iteration: ``G`` recomputes the
 closest points of ``x`` and solves the quadratic energy they define, as in
 iterative closest point (ICP). Near its fixed point this converges linearly and,
 with a weak stiffness, slowly. Anderson acceleration (Anderson 1965; in the
-"type II" form of Walker & Ni 2011, eq. 2.1, as Pavlov et al. 2018 apply it to
+"type II" form of Walker & Ni 2011, as Pavlov et al. 2018, "AA-ICP", apply it to
 ICP) replaces the next iterate by the combination of the last ``m + 1`` maps
 ``G(x_i)`` whose residuals ``f_i = G(x_i) - x_i`` combine to the smallest norm:
 
     gamma = argmin_gamma || f_k - dF gamma ||,   x_{k+1} = G(x_k) - dG gamma,
 
 with ``dF``, ``dG`` the differences of consecutive residuals and maps. On a
-linear map it is a Krylov method (GMRES; Walker & Ni, section 4); on ICP it
-is a secant method that may overshoot, so :class:`Anderson` is safeguarded as
-in Zhang et al. 2022 ("Fast and robust iterative closest point", section 3.3):
-an extrapolated point whose own residual is larger than the residual at the
-last plain point is thrown away, the caller goes back to that plain map, and
+linear map with an unbounded window it matches GMRES (Walker & Ni); on ICP it
+is a secant method that may overshoot, so :class:`Anderson` is safeguarded in
+the manner of Zhang, Yao & Deng 2022 ("Fast and robust iterative closest
+point", who compare the energy; the fitting's backward pairs make its iteration
+no exact descent of one energy, so here the residual is compared): an
+extrapolated point whose own residual is larger than the residual at the last
+accepted point is thrown away, the caller goes back to that point's map, and
 the history starts again.
 """
 
@@ -47,8 +49,8 @@ class Anderson:
 
     Examples
     --------
-    A linear contraction ``G(x) = A x + b``: plain iteration needs ~190 steps
-    to 1e-8, the accelerated one a handful.
+    A linear contraction ``G(x) = A x + b``: plain iteration needs ~175 steps
+    to 1e-8 (``0.9^k``), the accelerated one a handful.
 
     >>> import numpy as np
     >>> A = np.diag([0.9, 0.5, 0.1]); b = np.ones(3); x = np.zeros(3)
