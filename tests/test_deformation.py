@@ -47,3 +47,16 @@ def test_zero_area_face_is_refused():
     V = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
     with pytest.raises(WorkbenchError, match="zero area"):
         fourth_vertices(V, np.array([[0, 1, 2]]))
+
+
+def test_smoothness_energy_is_the_operator_norm_over_the_pairs_and_needs_a_pair():
+    from workbench.geometry.deformation import gradient_difference_operator, smoothness_energy
+
+    rng = np.random.default_rng(4)
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.2]])
+    F = np.array([[0, 1, 2], [1, 3, 2]])
+    D, p = gradient_difference_operator(V, F)
+    Y = rng.normal(size=(len(V) + len(F), 3))
+    assert np.isclose(smoothness_energy(V, F).value(Y), np.sum((D @ Y) ** 2) / p)
+    with pytest.raises(WorkbenchError, match="no two faces sharing an edge"):
+        smoothness_energy(V, F[:1])

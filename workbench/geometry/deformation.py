@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .. import solvers
 from ..errors import WorkbenchError
 
 __all__ = ["fourth_vertices", "deformation_gradient_operator", "face_adjacency", "gradient_difference_operator"]
@@ -113,3 +114,40 @@ def gradient_difference_operator(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_m
     pairs = sp.csr_matrix((np.r_[np.ones(p), -np.ones(p)], (np.r_[np.arange(p), np.arange(p)], adj.T.ravel())),
                           shape=(p, len(F)))
     return (sp.kron(pairs, sp.identity(3)) @ deformation_gradient_operator(V, F)).tocsr(), p
+
+
+def smoothness_energy(V: np.ndarray, F: np.ndarray) -> solvers.QuadraticEnergy:
+    """The smoothness ``1/p sum_{f~g} ||T_f - T_g||_F^2`` with the rest frames of ``V``, as an energy of
+    ``Y = [X; X4]`` (:func:`gradient_difference_operator`).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Rest vertices.
+    F : (m, 3) int64
+        Triangles.
+
+    Returns
+    -------
+    QuadraticEnergy
+        Of ``Y (n + m, 3)``, one least-squares term named ``"smoothness"``; zero for any
+        affine map of ``[V; fourth_vertices(V, F)]``.
+
+    Raises
+    ------
+    WorkbenchError
+        No two faces share an edge (nothing to compare).
+
+    Examples
+    --------
+    >>> V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]); F = np.array([[0, 1, 2], [1, 3, 2]])
+    >>> E = smoothness_energy(V, F)
+    >>> Y = np.vstack([V, fourth_vertices(V, F)]) @ np.diag([2.0, 1.0, 1.0])
+    >>> E.n, bool(abs(E.value(Y)) < 1e-12)
+    (6, True)
+    """
+    op, p = gradient_difference_operator(V, F)
+    if p == 0:
+        raise WorkbenchError("deformation smoothness: the mesh has no two faces sharing an edge")
+    return solvers.QuadraticEnergy.least_squares(op, np.zeros((op.shape[0], 3)),
+                                                 weights=np.full(op.shape[0], 1.0 / p), name="smoothness")

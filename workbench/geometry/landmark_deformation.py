@@ -30,8 +30,8 @@ import scipy.sparse as sp
 
 from .. import solvers
 from ..errors import WorkbenchError
-from .deformation import fourth_vertices, gradient_difference_operator
-from .operators import face_areas, mesh_arrays
+from .deformation import fourth_vertices, smoothness_energy
+from .operators import face_areas, mesh_arrays, normalization
 
 __all__ = ["smooth_gradient_fit", "face_scales", "scaled_poisson", "biharmonic_offsets"]
 
@@ -91,21 +91,17 @@ def smooth_gradient_fit(V, F, S, P, *, weight: float = 10.0) -> np.ndarray:
         raise WorkbenchError(f"smooth_gradient_fit: S {S.shape} and P {P.shape}: expected (K, {n}) and (K, 3), K > 0")
     if not (np.isfinite(weight) and weight > 0):
         raise WorkbenchError(f"smooth_gradient_fit: weight must be positive, got {weight}")
-    centre = V.mean(axis=0)
-    scale = float(np.sqrt(face_areas(V, F).sum()))
-    U, Q = (V - centre) / scale, (P - centre) / scale
-    op, pairs = gradient_difference_operator(U, F)
-    if pairs == 0:
-        raise WorkbenchError("smooth_gradient_fit: the mesh has no two faces sharing an edge")
+    norm = normalization(V, F)                           # unit area: the weight means the same on any scale
+    U, Q = norm.apply(V), norm.apply(P)
+    smooth = smoothness_energy(U, F)
     Q_ = solvers.QuadraticEnergy.least_squares
-    smooth = Q_(op, np.zeros((op.shape[0], 3)), weights=np.full(op.shape[0], 1.0 / pairs), name="smoothness")
     S_pad = sp.hstack([S, sp.csr_matrix((S.shape[0], m))]).tocsr()
     lm = Q_(S_pad, Q, weights=np.full(S.shape[0], weight / S.shape[0]), name="landmarks")
     Y0 = np.vstack([U, fourth_vertices(U, F)])
     # what neither term decides (an affine map that a few landmarks leave free) stays as it was
     rest = Q_(sp.identity(n + m, format="csr"), Y0, weights=np.full(n + m, 1e-6 / (n + m)), name="rest")
     Y = _minimize(smooth + lm + rest, Y0, "smooth_gradient_fit")
-    return Y[:n] * scale + centre
+    return norm.undo(Y[:n])
 
 
 def face_scales(V, X, F) -> np.ndarray:
@@ -160,9 +156,8 @@ def scaled_poisson(V, F, scales) -> np.ndarray:
     a = face_areas(V, F)
     if np.any(a <= 0):
         raise WorkbenchError(f"scaled_poisson: face {int(np.argmin(a))} has zero area")
-    centre = V.mean(axis=0)
-    size = float(np.sqrt(a.sum()))
-    U = (V - centre) / size
+    norm = normalization(V, F)
+    U = norm.apply(V)
     G = sp.csr_matrix(igl.grad(U, F))                     # (3m, n): d/dx of every face, then d/dy, then d/dz
     w = np.tile(a / a.sum(), 3)
     mass = np.asarray(igl.massmatrix(U, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal()).ravel()
@@ -171,7 +166,7 @@ def scaled_poisson(V, F, scales) -> np.ndarray:
               + Q_(sp.identity(len(V), format="csr"), U, weights=1e-6 * mass / mass.sum(), name="position"))
     X = _minimize(energy, U * float(np.median(s)), "scaled_poisson")
     X += (mass @ (U - X)) / mass.sum()                    # the mass-weighted centroid where it was
-    return X * size + centre
+    return norm.undo(X)
 
 
 def biharmonic_offsets(V, F, handles, offsets) -> np.ndarray:

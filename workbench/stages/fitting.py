@@ -39,7 +39,7 @@ from .. import solvers
 from ..acceleration import Anderson
 from ..errors import WorkbenchError
 from ..geometry.closest import ClosestPointQuery
-from ..geometry.deformation import fourth_vertices, gradient_difference_operator
+from ..geometry.deformation import fourth_vertices, smoothness_energy
 from ..geometry.operators import laplace_beltrami, laplacian, normalization, vertex_areas
 from ..model import Landmarks, Mesh
 from ..threads import num_threads
@@ -305,9 +305,7 @@ class _RestFrames:
         self.L = self.Lap = self.delta0 = self.weights = None
         if p.regularizer == "deformation":
             # 1/P sum over edge-adjacent face pairs of ||T_f - T_g||^2, linear in [x; fourth vertices]
-            op, P = gradient_difference_operator(Xr, F)
-            self.unit = Q.least_squares(op, np.zeros((op.shape[0], 3)), weights=np.full(op.shape[0], 1.0 / P),
-                                        name="smoothness")
+            self.unit = smoothness_energy(Xr, F)
         else:
             self.L = laplacian(Xr, F, preset=p.preset)
             A_s = vertex_areas(Xr, F, preset=p.preset)
