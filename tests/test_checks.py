@@ -9,7 +9,7 @@ import pytest
 
 from workbench.assets.synthetic import tube_mesh
 from workbench.errors import WorkbenchError
-from workbench.geometry.checks import check_mesh, clean_mesh
+from workbench.geometry.checks import check_mesh, clean_mesh, drop_degenerate_faces
 from workbench.model import Mesh
 
 
@@ -81,6 +81,32 @@ def test_clean_mesh_drops_unreferenced_vertices_with_a_map_back(caplog):
     assert check_mesh(cleaned).unreferenced_vertices.size == 0
     same, identity = clean_mesh(tube)
     assert same is tube and np.array_equal(identity, np.arange(tube.n_vertices))
+
+
+def test_drop_degenerate_faces_keeps_the_surface_and_maps_faces_back(caplog):
+    tube = tube_mesh(rings=3, segments=4)
+    V = np.vstack([tube.V, 0.5 * (tube.V[0] + tube.V[1])])               # a point between two vertices
+    k = len(tube.V)
+    F = np.vstack([tube.F[:3], [[0, k, 1]], tube.F[3:], tube.F[[2]][:, ::-1], [[4, 4, 5]]])
+    # faces 3 (its corners on one line) and the last (a repeated vertex) have no
+    # area; the one before repeats face 2 in the other orientation
+    mesh = Mesh(V, F, name="worn", groups={"some": np.array([0, 3, 4, len(F) - 1])}, vertex_map=np.arange(len(V)) + 7)
+    with caplog.at_level(logging.WARNING, logger="workbench.geometry.checks"):
+        repaired, kept = drop_degenerate_faces(mesh)
+    assert f"worn: dropped 2 zero-area and 1 duplicate faces (the first is face 3 [0, {k}, 1])" in caplog.text
+    assert np.array_equal(kept, np.r_[np.arange(3), np.arange(4, len(tube.F) + 1)])
+    assert np.array_equal(repaired.F, tube.F) and np.array_equal(repaired.F, F[kept])
+    assert np.array_equal(repaired.V, V) and np.array_equal(repaired.vertex_map, mesh.vertex_map)
+    assert repaired.groups["some"].tolist() == [0, 3]                   # faces 0 and 4 of the input
+    assert np.allclose(igl.doublearea(V, F[[3, len(F) - 1]]), 0)       # the surface lost nothing but a copy
+    report = check_mesh(repaired)                                        # the new vertex is on no face now
+    assert report.ok and report.unreferenced_vertices.tolist() == [k]
+    same, identity = drop_degenerate_faces(tube)
+    assert same is tube and np.array_equal(identity, np.arange(tube.n_faces))
+    with pytest.raises(WorkbenchError, match="every face is zero-area or a duplicate"):
+        drop_degenerate_faces(Mesh([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]]))
+    with pytest.raises(WorkbenchError, match="expected a Mesh"):
+        drop_degenerate_faces("mesh.obj")
 
 
 def test_fast_on_a_fifty_thousand_vertex_mesh():

@@ -109,13 +109,44 @@ def test_parameter_routing_and_errors(pair):
 def test_bad_meshes_are_refused_or_cleaned(pair):
     from workbench.model import Mesh
     p, lm = pair
-    bad = Mesh(p.target.V, np.vstack([p.target.F, p.target.F[:1]]))  # a duplicate face
-    with pytest.raises(WorkbenchError, match="target mesh"):
-        correspond(p.source, bad, lm, cache=False)
+    bad = Mesh(p.source.V, np.vstack([p.source.F, p.source.F[:1]]))  # a duplicate face: the output's topology
+    with pytest.raises(WorkbenchError, match="source mesh: 1 duplicate faces"):
+        correspond(bad, p.target, lm, cache=False)
+    F = p.target.F
+    far = int(np.setdiff1d(F[500], F[0])[0])
+    non_manifold = Mesh(p.target.V, np.vstack([F, [[F[0, 0], F[0, 1], far]]]))   # edge (F[0,0], F[0,1]) on 3 faces
+    with pytest.raises(WorkbenchError, match="target mesh: 1 non-manifold edges"):
+        correspond(p.source, non_manifold, lm, cache=False)
     extra = Mesh(np.vstack([p.target.V, [[1e3, 1e3, 1e3]]]), p.target.F)   # an unreferenced vertex
     res = correspond(p.source, extra, lm, cache=False)
     assert np.all(np.isfinite(res.new_source.V))
     assert np.linalg.norm(res.new_source.V - 1e3, axis=1).min() > 100
+
+
+def test_a_target_s_zero_area_and_duplicate_faces_are_dropped_and_its_landmarks_follow(pair, caplog):
+    import logging
+
+    from workbench.model import Landmarks, Mesh, SurfacePoint
+    p, lm = pair
+    F, k = p.target.F, lm.target[4].face                   # pair 4's face gets a flat neighbour
+    V = np.vstack([p.target.V, 0.5 * (p.target.V[F[k, 0]] + p.target.V[F[k, 1]])])   # a vertex on its edge
+    worn = Mesh(V, np.vstack([F[:k + 1], [[F[k, 0], len(V) - 1, F[k, 1]]], F[k + 1:], F[:2]]))  # + 2 duplicates
+    # the pairs on the worn target (its faces after k are one further on), pair 4 on the flat face
+    on_worn = [SurfacePoint(q.face + (q.face > k), q.barycentric) for q in lm.target]
+    on_worn[4] = SurfacePoint(k + 1, [0.6, 0.4, 0.0])       # 0.8 F[k, 0] + 0.2 F[k, 1]
+    with caplog.at_level(logging.WARNING, logger="workbench.geometry.checks"):
+        res = correspond(p.source, worn, Landmarks(lm.source, on_worn, weights=lm.weights), cache=False)
+    assert "target mesh: dropped 1 zero-area and 2 duplicate faces" in caplog.text
+    assert np.array_equal(res.target_face_map, np.r_[np.arange(k + 1), np.arange(k + 2, len(F) + 1)])
+    assert np.array_equal(worn.F[res.target_face_map], F)
+    assert res.faired_target.n_vertices == p.target.n_vertices and res.final.faces.max() < len(F)
+    # the other pairs back on their faces, pair 4 where it was
+    assert [q.face for i, q in enumerate(res.landmarks.target) if i != 4] == [q.face for q in lm.target[:4] + lm.target[5:]]
+    assert np.allclose(res.landmarks.target[4].position(p.target), SurfacePoint(k, [0.8, 0.2, 0.0]).position(p.target))
+    # and the fit is the one on the target without the defects
+    clean = correspond(p.source, p.target, res.landmarks, cache=False)
+    assert clean.target_face_map is None
+    assert np.array_equal(res.new_source.V, clean.new_source.V)
 
 
 def test_symmetric_closest_points_beat_the_one_way_ones(pair):

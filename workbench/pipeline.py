@@ -141,6 +141,10 @@ class CorrespondenceResult:
     reference : ReferenceResult or None
         The last fit's landmark-shaped rest frames (:mod:`workbench.stages.reference`), None where
         it kept the aligned or the posed source's.
+    target_face_map : (m,) int64 or None
+        Where the target had zero-area or duplicate faces, which the stages drop (logged): for
+        each face of the target they used (``faired_target``'s faces, which ``final.faces``
+        and ``landmarks`` index), its index in the target as given; None when none was dropped.
     """
 
     new_source: Mesh
@@ -159,6 +163,7 @@ class CorrespondenceResult:
     posed: Mesh | None = None
     posing: PosingResult | None = None
     reference: ReferenceResult | None = None
+    target_face_map: np.ndarray | None = None
 
 
 _STAGE_PARAMS = {"alignment": AlignmentParams, "posing": PosingParams, "reference": ReferenceParams,
@@ -249,11 +254,16 @@ class Pipeline:
         for what, m in (("source", source), ("target", target)):
             if not isinstance(m, Mesh):
                 raise WorkbenchError(f"correspond: {what} must be a Mesh, got {type(m).__name__}")
-        source, target = _checked(source, "source mesh"), _checked(target, "target mesh")
-        rows = []
-        lm, row = self._landmarks(landmarks, source, target)
-        rows.append(row)
+        given_target = target
+        source, _ = _checked(source, "source mesh")
+        target, target_face_map = _checked(target, "target mesh", repair_faces=True)
         automatic = isinstance(landmarks, str) and landmarks == "auto"
+        rows = []
+        # given landmarks name the faces of the target as given; found ones those of the repaired one
+        lm, row = self._landmarks(landmarks, source, target if automatic else given_target)
+        if target_face_map is not None and not automatic:
+            lm = _on_repaired(lm, given_target, target, target_face_map)
+        rows.append(row)
         posing = self.posing_auto if automatic else self.posing
         passes = self.refinement.params.passes(automatic)
         # landmarks that a refit will re-estimate (automatic ones, or any with refine_passes > 0) are
@@ -277,7 +287,7 @@ class Pipeline:
                                     faired_target=fa.faired_target, fitted=fi.fitted, landmarks=lm,
                                     alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings,
                                     refined_landmarks=refined, first_fit=first, posed=po.posed, posing=po,
-                                    reference=fit["reference"])
+                                    reference=fit["reference"], target_face_map=target_face_map)
 
     def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str,
              posing: Posing, *, posed_reference: bool, given: bool) -> dict:
@@ -428,24 +438,55 @@ def stage_seconds(timings) -> dict:
     return out
 
 
-def _checked(mesh: Mesh, what: str) -> Mesh:
+def _checked(mesh: Mesh, what: str, *, repair_faces: bool = False) -> tuple[Mesh, np.ndarray | None]:
     """Refuse what the method cannot live with; drop unreferenced vertices (logged, with a map back).
 
     Zero-area or duplicate faces and non-manifold edges raise WorkbenchError
-    (:func:`workbench.geometry.checks.check_mesh`); several components are
-    allowed and logged. Faces keep their order, so landmarks stay valid;
-    ``Mesh.vertex_map`` of the result maps back to the input's numbering.
+    (:func:`workbench.geometry.checks.check_mesh`), except that with `repair_faces` (the
+    target, whose faces only give its surface) zero-area and duplicate faces are dropped
+    (logged; :func:`workbench.geometry.checks.drop_degenerate_faces`) and the kept faces'
+    indices returned (None when none was dropped). Several components are allowed and logged.
+    Otherwise faces keep their order, so landmarks stay valid; ``Mesh.vertex_map`` of the
+    result maps back to the input's numbering.
     """
     import logging
 
-    from .geometry.checks import check_mesh, clean_mesh
+    from .geometry.checks import check_mesh, clean_mesh, drop_degenerate_faces
 
+    face_map = None
+    if repair_faces:
+        repaired, kept = drop_degenerate_faces(mesh, what=what)
+        if repaired is not mesh:
+            mesh, face_map = repaired, kept
     report = check_mesh(mesh, what=what)
     if report.n_components > 1:
         logging.getLogger(__name__).info("%s has %d components", what, report.n_components)
     if len(report.unreferenced_vertices):
         mesh, _ = clean_mesh(mesh, what=what)
-    return mesh
+    return mesh, face_map
+
+
+def _on_repaired(lm: Landmarks, given: Mesh, repaired: Mesh, face_map: np.ndarray) -> Landmarks:
+    """The landmarks with their target points on the repaired target: a kept face's points keep their
+    barycentric coordinates (renumbered face), a dropped face's move to their closest point (the same
+    position: a dropped face covers no surface of its own)."""
+    from .geometry.closest import ClosestPointQuery
+    from .model import SurfacePoint
+
+    new_index = np.full(given.n_faces, -1, dtype=np.int64)
+    new_index[face_map] = np.arange(len(face_map))
+    lost = [k for k, p in enumerate(lm.target) if new_index[p.face] < 0]
+    hits = None
+    if lost:
+        P = np.array([lm.target[k].position(given) for k in lost])
+        hits = ClosestPointQuery(repaired.V, repaired.F).query(P)
+    target = list(lm.target)
+    for k, p in enumerate(lm.target):
+        if new_index[p.face] >= 0:
+            target[k] = SurfacePoint(int(new_index[p.face]), p.barycentric)
+    for i, k in enumerate(lost):
+        target[k] = SurfacePoint(int(hits.faces[i]), hits.barycentric[i])
+    return Landmarks(lm.source, target, weights=lm.weights)
 
 
 def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache: bool | str = True,

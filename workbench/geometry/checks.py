@@ -10,6 +10,10 @@
 * unreferenced vertices: they get zero area and make ``M^-1`` infinite ->
   **repaired** by :func:`clean_mesh`, which drops them (logged) and returns the
   map back to the input's numbering;
+* on a mesh whose faces only carry a surface (the correspondence's target), zero-area
+  and duplicate faces can be **repaired** too: :func:`drop_degenerate_faces` drops
+  them (logged) and returns the kept faces' indices; a zero-area face covers no
+  surface, and a duplicate covers the same surface twice;
 * several connected components, boundary edges and inconsistently oriented
   edges: the method copes with them -> **reported only**.
 
@@ -30,7 +34,7 @@ from scipy.sparse.csgraph import connected_components
 from ..errors import WorkbenchError
 from ..model import Mesh
 
-__all__ = ["MeshReport", "check_mesh", "clean_mesh"]
+__all__ = ["drop_degenerate_faces", "MeshReport", "check_mesh", "clean_mesh"]
 
 log = logging.getLogger(__name__)
 
@@ -271,3 +275,61 @@ def clean_mesh(mesh: Mesh, *, what: str | None = None) -> tuple[Mesh, np.ndarray
     origin = keep if mesh.vertex_map is None else mesh.vertex_map[keep]
     cleaned = Mesh(mesh.V[keep], new_index[mesh.F], name=mesh.name, groups=mesh.groups, vertex_map=origin)
     return cleaned, keep.astype(np.int64)
+
+
+def drop_degenerate_faces(mesh: Mesh, *, what: str | None = None,
+                          area_tol: float = 1e-12) -> tuple[Mesh, np.ndarray]:
+    """Drop zero-area and duplicate faces, logged at WARNING level.
+
+    For a mesh whose faces only describe a surface (the correspondence's target,
+    which gives closest points and is faired, but whose topology nothing keeps):
+    a zero-area face covers no surface and a duplicate covers its surface twice, so
+    the surface stays the same. Vertices left on no face stay; :func:`clean_mesh`
+    drops them.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    what : str, optional
+        Names the mesh in the log (default: its name).
+    area_tol : float, keyword-only
+        As in :func:`check_mesh`.
+
+    Returns
+    -------
+    repaired : Mesh
+        The kept faces in their order, with the same vertices, name and
+        ``vertex_map``; groups keep their kept faces (renumbered). The input
+        itself when nothing was dropped.
+    face_map : (m_kept,) int64
+        For each face of ``repaired``, its index in ``mesh``.
+
+    Examples
+    --------
+    >>> m = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]], [[0, 1, 2], [0, 1, 3], [2, 1, 0]])
+    >>> repaired, kept = drop_degenerate_faces(m)      # face 1 is flat, face 2 repeats face 0
+    >>> repaired.F.tolist(), kept.tolist()
+    ([[0, 1, 2]], [0])
+    """
+    if not isinstance(mesh, Mesh):
+        raise WorkbenchError(f"drop_degenerate_faces: expected a Mesh, got {type(mesh).__name__}")
+    V, F = np.asarray(mesh.V, dtype=np.float64), np.asarray(mesh.F, dtype=np.int64)
+    zero = _zero_area_faces(V, F, area_tol)
+    duplicate = _duplicate_faces(F)
+    drop = np.union1d(zero, duplicate)
+    if len(drop) == 0:
+        return mesh, np.arange(mesh.n_faces, dtype=np.int64)
+    if len(drop) == mesh.n_faces:
+        raise WorkbenchError(f"{what or mesh.name or 'mesh'}: every face is zero-area or a duplicate")
+    log.warning("%s: dropped %d zero-area and %d duplicate faces (the first is face %d %s)",
+                what or mesh.name or "mesh", len(zero), len(np.setdiff1d(duplicate, zero)), int(drop[0]),
+                F[drop[0]].tolist())
+    keep = np.setdiff1d(np.arange(mesh.n_faces), drop)
+    new_index = np.full(mesh.n_faces, -1, dtype=np.int64)
+    new_index[keep] = np.arange(len(keep))
+    groups = {}
+    for name, faces in mesh.groups.items():
+        g = new_index[faces]
+        groups[name] = g[g >= 0]
+    repaired = Mesh(mesh.V, F[keep], name=mesh.name, groups=groups, vertex_map=mesh.vertex_map)
+    return repaired, keep.astype(np.int64)
