@@ -6,14 +6,19 @@ import pytest
 
 from workbench.assets.synthetic import tube_mesh
 from workbench.errors import WorkbenchError
-from workbench.geometry.closest import (ClosestPointQuery, barycentric_on_faces, closest_points,
-                                        evaluate)
+from workbench.geometry.closest import (ClosestPointQuery, barycentric_on_faces, canonical_faces,
+                                        closest_points, evaluate)
 from workbench.model import Mesh
 
 
 def brute_force_distance(P, V, F):
-    """Squared distance to every triangle by projecting onto planes, edges and corners."""
-    best = np.full(len(P), np.inf)
+    """Squared distance to the mesh by projecting onto planes, edges and corners."""
+    return per_face_distance(P, V, F).min(axis=1)
+
+
+def per_face_distance(P, V, F):
+    """``(k, m)``: squared distance from every point to every triangle."""
+    out = []
     for tri in V[F]:
         a, b, c = tri
         n = np.cross(b - a, c - a)
@@ -25,8 +30,8 @@ def brute_force_distance(P, V, F):
         for p, q in ((a, b), (b, c), (c, a)):
             t = np.clip((P - p) @ (q - p) / ((q - p) @ (q - p)), 0, 1)
             d = np.minimum(d, np.sum((p + t[:, None] * (q - p) - P) ** 2, axis=1))
-        best = np.minimum(best, d)
-    return best
+        out.append(d)
+    return np.stack(out, axis=1)
 
 
 def test_matches_brute_force_and_barycentrics_reproduce_points():
@@ -41,6 +46,26 @@ def test_matches_brute_force_and_barycentrics_reproduce_points():
     assert hit.barycentric.min() >= 0 and np.allclose(hit.barycentric.sum(axis=1), 1, atol=1e-15)
     assert np.allclose(evaluate(mesh, hit.faces, hit.barycentric), hit.points, atol=1e-12)
     assert np.allclose(hit.distance ** 2, hit.sqr_distance)
+
+
+def test_canonical_faces_name_each_point_on_an_edge_or_vertex_by_its_lowest_face():
+    mesh = tube_mesh(rings=5, segments=8)
+    rng = np.random.default_rng(1)
+    P = rng.uniform(-1, 1, size=(400, 3)) * [1.5, 3, 1.5] + [0, 2, 0]      # many outside convex edges
+    hit = closest_points(P, mesh.V, mesh.F)
+    faces, bary = canonical_faces(mesh.F, hit.faces, hit.barycentric)
+    zeros = (hit.barycentric <= 1e-12).sum(axis=1)
+    assert (zeros == 1).sum() > 50 and (zeros == 2).sum() > 5 and (zeros == 0).sum() > 50
+    assert np.allclose(evaluate(mesh, faces, bary), hit.points, atol=1e-12)        # the same points
+    assert bary.min() >= 0 and np.allclose(bary.sum(axis=1), 1)
+    inside = zeros == 0
+    assert np.array_equal(faces[inside], hit.faces[inside]) and np.array_equal(bary[inside], hit.barycentric[inside])
+    # the lowest of the faces the point lies on: those as close as the closest (to rounding)
+    d = per_face_distance(P, mesh.V, mesh.F)
+    lowest = np.argmax(d <= d.min(axis=1, keepdims=True) + 1e-12, axis=1)
+    assert np.array_equal(faces, np.where(inside, hit.faces, lowest))
+    with pytest.raises(WorkbenchError, match="canonical_faces"):
+        canonical_faces(mesh.F, [mesh.n_faces], [[1.0, 0.0, 0.0]])
 
 
 def test_nearest_gives_the_positions_of_query():

@@ -20,7 +20,8 @@ from ..errors import WorkbenchError
 from ..model import Mesh, _float_array, _index_array
 from .operators import mesh_arrays
 
-__all__ = ["ClosestPoints", "ClosestPointQuery", "closest_points", "evaluate", "barycentric_on_faces"]
+__all__ = ["ClosestPoints", "ClosestPointQuery", "closest_points", "evaluate", "barycentric_on_faces",
+           "canonical_faces"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -270,3 +271,75 @@ def evaluate(mesh_or_VF, faces, barycentric) -> np.ndarray:
     faces = _check_faces(faces, len(F), "evaluate")
     bary = _float_array(barycentric, (len(faces), 3), "evaluate: barycentric")
     return np.einsum("kj,kjd->kd", bary, V[F[faces]])
+
+
+def canonical_faces(F, faces, barycentric, *, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """The same surface points, each on the lowest-numbered face that holds it.
+
+    A closest point on an edge (one barycentric coordinate zero) or at a vertex (two
+    zero) lies on every face around that edge or vertex, and which of them a
+    query reports depends on the order its tree visits boxes, so on rounding: on
+    another CPU the same query can name another face. Points outside a convex
+    edge, a wedge of space, all project onto the edge, so this is not a rare tie.
+    Where the face matters beyond the position (the skin transfer grows its rings
+    from the face's corners), this makes the choice the mesh's own.
+
+    Parameters
+    ----------
+    F : (m, 3) int64
+        Triangles.
+    faces : (k,) int64
+        A face per point.
+    barycentric : (k, 3) float64
+        Coordinates on those faces (rows summing to 1).
+    tol : float, keyword-only
+        Coordinates at most this are taken as zero.
+
+    Returns
+    -------
+    faces : (k,) int64
+    barycentric : (k, 3) float64
+        The same points (the coordinates of an edge's or vertex's corners carried
+        over, the other corners 0); points inside a face are unchanged.
+
+    Examples
+    --------
+    >>> F = [[0, 1, 2], [2, 1, 3]]                     # two faces sharing the edge (1, 2)
+    >>> f, b = canonical_faces(F, [1, 1, 1], [[0.25, 0.75, 0.0], [0.0, 0.0, 1.0], [0.2, 0.3, 0.5]])
+    >>> f.tolist(), b.tolist()              # on the edge, at vertex 3 (only on face 1), inside
+    ([0, 1, 1], [[0.0, 0.75, 0.25], [0.0, 0.0, 1.0], [0.2, 0.3, 0.5]])
+    """
+    F = _index_array(F, (-1, 3), "canonical_faces: F")
+    faces = _check_faces(faces, len(F), "canonical_faces")
+    bary = _float_array(barycentric, (len(faces), 3), "canonical_faces: barycentric").copy()
+    faces = faces.copy()
+    zero = bary <= tol
+    n = int(F.max()) + 1 if len(F) else 0
+    # at a vertex: the lowest face around it
+    at_vertex = np.flatnonzero(zero.sum(axis=1) == 2)
+    if len(at_vertex):
+        v = F[faces[at_vertex], np.argmax(bary[at_vertex], axis=1)]
+        first = np.full(n, len(F), dtype=np.int64)
+        np.minimum.at(first, F.ravel(), np.repeat(np.arange(len(F)), 3))
+        faces[at_vertex] = first[v]
+        bary[at_vertex] = (F[first[v]] == v[:, None]).astype(np.float64)
+    # on an edge: the lowest face holding both its ends
+    on_edge = np.flatnonzero(zero.sum(axis=1) == 1)
+    if len(on_edge):
+        corners = F[faces[on_edge]]
+        keep = ~zero[on_edge]                                          # (p, 3), two True per row
+        ends = corners[keep].reshape(-1, 2)
+        weights = bary[on_edge][keep].reshape(-1, 2)
+        lo, hi = ends.min(axis=1), ends.max(axis=1)
+        e = np.sort(np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1), axis=2).reshape(-1, 2)
+        key = e[:, 0] * n + e[:, 1]
+        owner = np.repeat(np.arange(len(F)), 3)
+        order = np.lexsort((owner, key))                               # by edge, then by face
+        key, owner = key[order], owner[order]
+        new = owner[np.searchsorted(key, lo * n + hi)]
+        faces[on_edge] = new
+        b = np.zeros((len(on_edge), 3))
+        for j in range(2):
+            b += (F[new] == ends[:, [j]]) * weights[:, [j]]
+        bary[on_edge] = b
+    return faces, bary

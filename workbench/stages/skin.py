@@ -53,7 +53,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from ..errors import WorkbenchError
-from ..geometry.closest import ClosestPointQuery, ClosestPoints
+from ..geometry.closest import ClosestPointQuery, ClosestPoints, canonical_faces
 from ..geometry.operators import PRESETS, bilaplacian, laplacian, vertex_areas
 from ..model import Mesh
 from ..solvers import factorize
@@ -244,7 +244,12 @@ def barycentric_matrix(faces, barycentric, F, n: int) -> sp.csr_matrix:
 
 
 def _closest(source_mesh: Mesh, target: Mesh) -> ClosestPoints:
-    return ClosestPointQuery(source_mesh.V, source_mesh.F).query(target.V)
+    """The target vertices' closest points, on edges and vertices named by the mesh's lowest face
+    (:func:`~workbench.geometry.closest.canonical_faces`): the filtering's rings grow from the
+    face's corners, and the tree's choice among equally close faces is rounding."""
+    cp = ClosestPointQuery(source_mesh.V, source_mesh.F).query(target.V)
+    faces, bary = canonical_faces(source_mesh.F, cp.faces, cp.barycentric)
+    return ClosestPoints(cp.sqr_distance, faces, cp.points, bary)
 
 
 def closest_point_weights(source_mesh: Mesh, source_weights, target: Mesh, *,
