@@ -37,3 +37,14 @@ def test_errors_by_label_refuses_misshapen_or_bad_input(errors, labels, match):
 
 def test_the_module_examples_run():
     assert doctest.testmod(metrics, raise_on_error=False).failed == 0
+
+
+def test_weight_errors_count_an_influence_above_rounding_only():
+    T = np.array([[0.7, 0.3, 0.0], [0.5, 0.5, 0.0]])
+    W = np.array([[0.7, 0.3, 1e-15], [1.0, 0.0, 0.0]])        # row 0: a rounding-sized extra joint
+    e = metrics.weight_errors(W, T)
+    assert e["precision"] == pytest.approx(1.0) and e["recall"] == pytest.approx(0.75)   # row 1 misses joint 1
+    assert e["weight_l1"] == pytest.approx(0.5) and e["weight_l1_max"] == pytest.approx(1.0)
+    assert metrics.weight_errors(np.array([[0.7, 0.3, 1e-6]]), T[:1])["precision"] == pytest.approx(2 / 3)
+    with pytest.raises(WorkbenchError, match="shapes differ"):
+        metrics.weight_errors(W, T[:1])

@@ -66,6 +66,22 @@ def test_limit_breaks_ties_by_lower_joint_and_ignores_explicit_zeros():
     np.testing.assert_allclose(limit_influences(W, 4).toarray(), [[0, 0.25, 0.25, 0.5]])
 
 
+def test_limit_takes_weights_equal_to_rounding_as_a_tie():
+    # a vertex's weights, and the same blended with 1e-15 of a neighbour's that breaks their tie
+    w = np.array([0.4, 0.2, 0.2, 0.1, 0.1])
+    nb = np.array([0.0, 0.0, 0.0, 0.0, 1.0])
+    W = sp.csr_matrix(np.vstack([w, (1 - 1e-15) * w + 1e-15 * nb, (1 - 1e-15) * w + 1e-15 * nb[::-1]]))
+    got = limit_influences(W, 4).toarray()
+    assert np.flatnonzero(got[0]).tolist() == [0, 1, 2, 3]          # the tie at 0.1 keeps joint 3
+    np.testing.assert_allclose(got[1:], np.tile(got[0], (2, 1)), atol=1e-14)
+    from workbench.model import Skin
+    s = Skin(W, np.tile(np.eye(4), (5, 1, 1)), max_influences=5).limited(4)
+    np.testing.assert_allclose(s.weights.toarray(), got, atol=1e-14)
+    # a real difference is no tie
+    assert np.flatnonzero(limit_influences(sp.csr_matrix([[0.4, 0.2, 0.2, 0.1, 0.1 + 1e-9]]), 4).toarray()[0]).tolist() \
+        == [0, 1, 2, 4]
+
+
 def test_limit_rejects_empty_rows_and_bad_k():
     W = sp.csr_matrix(np.array([[1.0, 0], [0, 0], [0, 0], [0.3, 0.7]]))
     with pytest.raises(WorkbenchError, match="row 1 has no weight.*2 rows are empty"):

@@ -146,7 +146,9 @@ def weight_errors(W, T) -> dict:
     -------
     dict
         ``weight_l1`` (mean over vertices of ``sum_j |W_ij - T_ij|``, 0..2), ``weight_l1_max``,
-        ``precision`` and ``recall`` of the influence sets (mean over vertices).
+        ``precision`` and ``recall`` of the influence sets (mean over vertices; a joint influences
+        a vertex when its weight exceeds 1e-9: a blend can carry rounding-sized shares, 1e-15,
+        of a neighbour's joints, which move nothing).
 
     Examples
     --------
@@ -160,7 +162,7 @@ def weight_errors(W, T) -> dict:
     if W.shape != T.shape:
         raise WorkbenchError(f"weight errors: shapes differ, {W.shape} vs {T.shape}")
     l1 = np.asarray(abs(W - T).sum(axis=1)).ravel()
-    Wb, Tb = (W > 0).astype(np.float64), (T > 0).astype(np.float64)
+    Wb, Tb = (W > 1e-9).astype(np.float64), (T > 1e-9).astype(np.float64)
     both = np.asarray(Wb.multiply(Tb).sum(axis=1)).ravel()
     nw, nt = np.asarray(Wb.sum(axis=1)).ravel(), np.asarray(Tb.sum(axis=1)).ravel()
     return {"weight_l1": float(l1.mean()), "weight_l1_max": float(l1.max()),

@@ -470,14 +470,16 @@ class Skin:
         return self.weights.toarray()
 
     def limited(self, k: int) -> "Skin":
-        """A new skin keeping each vertex's `k` largest weights, renormalised to sum 1."""
+        """A new skin keeping each vertex's `k` largest weights, renormalised to sum 1 (weights within
+        1e-12 of the vertex's largest of each other tie, and ties keep the lower joint index, as in
+        :func:`workbench.stages.skin.limit_influences`)."""
         W = self.weights.tocsr()
         rows, cols, vals = [], [], []
         for i in range(W.shape[0]):
             lo, hi = W.indptr[i], W.indptr[i + 1]
             c, v = W.indices[lo:hi], W.data[lo:hi]
             if len(v) > k:
-                keep = np.argsort(-v, kind="stable")[:k]
+                keep = np.argsort(-np.round(v / v.max(), 12), kind="stable")[:k]
                 c, v = c[keep], v[keep]
             rows.append(np.full(len(c), i))
             cols.append(c)

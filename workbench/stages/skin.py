@@ -150,12 +150,21 @@ def _check_k(k, what: str = "max_influences") -> int:
 
 
 # ------------------------------------------------------------------ influences
+TIE_DIGITS = 12
+"""Weights within ``10**-TIE_DIGITS`` of their row's largest of each other tie (:func:`limit_influences`,
+:meth:`workbench.model.Skin.limited`)."""
+
+
 def limit_influences(W, k: int) -> sp.csr_matrix:
     """Keep each row's `k` largest weights and renormalise the row to sum 1.
 
     Vectorised: the non-zeros are sorted by (row, -value, column) with
     ``np.lexsort`` and ranked within their row; ties keep the lower joint index
-    (as :meth:`workbench.model.Skin.limited` does).
+    (as :meth:`workbench.model.Skin.limited` does). Values are compared to 1e-12 of
+    their row's largest (:data:`TIE_DIGITS`): artists' weights often tie exactly
+    (two bones at 0.1 each), and a blend that carries a vertex's weights with a
+    rounding-sized share of its neighbours' (``1 - 1e-15``, ``1e-15``) must not
+    break such a tie another way than the weights themselves do.
 
     Parameters
     ----------
@@ -197,7 +206,8 @@ def limit_influences(W, k: int) -> sp.csr_matrix:
         raise WorkbenchError(f"limit_influences: row {int(empty[0])} has no weight (all zero)"
                              + (f"; {len(empty)} rows are empty" if len(empty) > 1 else ""))
     rows = np.repeat(np.arange(m), counts)
-    order = np.lexsort((W.indices, -W.data, rows))          # rows stay grouped, as in csr
+    top = np.maximum.reduceat(W.data, W.indptr[:-1])        # every row has a weight (checked above)
+    order = np.lexsort((W.indices, -np.round(W.data / top[rows], TIE_DIGITS), rows))   # rows stay grouped
     rank = np.arange(W.nnz) - W.indptr[rows]                # rows[order] == rows
     keep = order[rank < k]
     r, c, v = rows[keep], W.indices[keep], W.data[keep]
