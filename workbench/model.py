@@ -31,6 +31,11 @@ POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _ALL_CHANNELS = frozenset(ROTATION_CHANNELS + POSITION_CHANNELS)
 
 
+TIE_DIGITS = 12
+"""Skin weights within ``10**-TIE_DIGITS`` of their vertex's largest of each other tie when the largest
+are kept (:meth:`Skin.limited`, :func:`workbench.stages.skin.limit_influences`)."""
+
+
 def _frozen(a: np.ndarray) -> np.ndarray:
     a = np.array(a, copy=True)
     a.setflags(write=False)
@@ -479,7 +484,7 @@ class Skin:
             lo, hi = W.indptr[i], W.indptr[i + 1]
             c, v = W.indices[lo:hi], W.data[lo:hi]
             if len(v) > k:
-                keep = np.argsort(-np.round(v / v.max(), 12), kind="stable")[:k]
+                keep = np.argsort(-np.round(v / v.max(), TIE_DIGITS), kind="stable")[:k]
                 c, v = c[keep], v[keep]
             rows.append(np.full(len(c), i))
             cols.append(c)

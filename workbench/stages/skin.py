@@ -55,7 +55,7 @@ from scipy.sparse.csgraph import connected_components
 from ..errors import WorkbenchError
 from ..geometry.closest import ClosestPointQuery, ClosestPoints, canonical_faces
 from ..geometry.operators import PRESETS, bilaplacian, laplacian, vertex_areas
-from ..model import Mesh
+from ..model import TIE_DIGITS, Mesh
 from ..solvers import factorize
 from .base import Stage
 
@@ -150,18 +150,13 @@ def _check_k(k, what: str = "max_influences") -> int:
 
 
 # ------------------------------------------------------------------ influences
-TIE_DIGITS = 12
-"""Weights within ``10**-TIE_DIGITS`` of their row's largest of each other tie (:func:`limit_influences`,
-:meth:`workbench.model.Skin.limited`)."""
-
-
 def limit_influences(W, k: int) -> sp.csr_matrix:
     """Keep each row's `k` largest weights and renormalise the row to sum 1.
 
     Vectorised: the non-zeros are sorted by (row, -value, column) with
     ``np.lexsort`` and ranked within their row; ties keep the lower joint index
     (as :meth:`workbench.model.Skin.limited` does). Values are compared to 1e-12 of
-    their row's largest (:data:`TIE_DIGITS`): artists' weights often tie exactly
+    their row's largest (:data:`workbench.model.TIE_DIGITS`): artists' weights often tie exactly
     (two bones at 0.1 each), and a blend that carries a vertex's weights with a
     rounding-sized share of its neighbours' (``1 - 1e-15``, ``1e-15``) must not
     break such a tie another way than the weights themselves do.
