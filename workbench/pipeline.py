@@ -475,17 +475,13 @@ def _on_repaired(lm: Landmarks, given: Mesh, repaired: Mesh, face_map: np.ndarra
 
     new_index = np.full(given.n_faces, -1, dtype=np.int64)
     new_index[face_map] = np.arange(len(face_map))
-    lost = [k for k, p in enumerate(lm.target) if new_index[p.face] < 0]
-    hits = None
+    target = [SurfacePoint(int(new_index[p.face]), p.barycentric) if new_index[p.face] >= 0 else None
+              for p in lm.target]
+    lost = [k for k, p in enumerate(target) if p is None]
     if lost:
-        P = np.array([lm.target[k].position(given) for k in lost])
-        hits = ClosestPointQuery(repaired.V, repaired.F).query(P)
-    target = list(lm.target)
-    for k, p in enumerate(lm.target):
-        if new_index[p.face] >= 0:
-            target[k] = SurfacePoint(int(new_index[p.face]), p.barycentric)
-    for i, k in enumerate(lost):
-        target[k] = SurfacePoint(int(hits.faces[i]), hits.barycentric[i])
+        hits = ClosestPointQuery(repaired.V, repaired.F).query([lm.target[k].position(given) for k in lost])
+        for i, k in enumerate(lost):
+            target[k] = SurfacePoint(int(hits.faces[i]), hits.barycentric[i])
     return Landmarks(lm.source, target, weights=lm.weights)
 
 
