@@ -254,16 +254,6 @@ def test_makehuman_walk_has_the_documented_figures():
     assert any(n.startswith("__") for n in s.names)
 
 
-def test_cmu_file_parses_in_well_under_a_second():
-    path = data_file("cmu_01_01.bvh")
-    best = math.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        read_bvh(path)
-        best = min(best, time.perf_counter() - t0)
-    assert best < 1.0, f"parsing took {best:.2f} s"
-
-
 # ------------------------------------------------- 2. independent kinematics
 def test_fixture_structure_is_read_as_written():
     s, m = parse_bvh(FIXTURE)

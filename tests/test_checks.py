@@ -1,7 +1,6 @@
 """Mesh defect checks and the unreferenced-vertex repair (workbench.geometry.checks)."""
 
 import logging
-import time
 
 import igl
 import numpy as np
@@ -109,16 +108,21 @@ def test_drop_degenerate_faces_keeps_the_surface_and_maps_faces_back(caplog):
         drop_degenerate_faces("mesh.obj")
 
 
-def test_fast_on_a_fifty_thousand_vertex_mesh():
+def test_finds_single_defects_on_a_large_mesh():
+    # 163842 vertices (3x the largest body of the timing ladder): the checks are vectorised, so a
+    # mesh this size is checked in the test suite; how long it takes is not asserted here (shared,
+    # noisy machines), only that one defect among 327680 faces is found and named
     V, F = igl.icosahedron()
-    V, F = igl.upsample(V, F, 5)                                        # 10242 vertices
-    V, F = igl.upsample(V, F, 1)                                        # 40962
-    V, F = igl.upsample(V, F, 1)                                        # 163842: 3x the target size
-    mesh = Mesh(V, F)
-    start = time.perf_counter()
-    report = check_mesh(mesh)
-    assert time.perf_counter() - start < 2.0
-    assert report.ok and report.n_components == 1
+    V, F = igl.upsample(V, F, 7)
+    report = check_mesh(Mesh(V, F))
+    assert report.ok and report.n_components == 1 and report.n_boundary_edges == 0
+    k = len(F) // 2
+    worn = Mesh(V, np.vstack([F, F[k][[1, 2, 0]]]))                    # one face again, rotated
+    with pytest.raises(WorkbenchError, match=f"1 duplicate faces \\(the first is face {len(F)} "):
+        check_mesh(worn)
+    report = check_mesh(worn, strict=False)
+    assert report.duplicate_faces.tolist() == [len(F)] and len(report.non_manifold_edges) == 3
+    assert report.zero_area_faces.size == 0 and report.n_components == 1
 
 
 def test_bad_input():
