@@ -109,9 +109,10 @@ def test_parameter_routing_and_errors(pair):
 def test_bad_meshes_are_refused_or_cleaned(pair):
     from workbench.model import Mesh
     p, lm = pair
-    bad = Mesh(p.source.V, np.vstack([p.source.F, p.source.F[:1]]))  # a duplicate face: the output's topology
-    with pytest.raises(WorkbenchError, match="source mesh: 1 duplicate faces"):
-        correspond(bad, p.target, lm, cache=False)
+    S = p.source.F
+    fin = Mesh(p.source.V, np.vstack([S, [[S[0, 1], S[0, 0], int(np.setdiff1d(S[900], S[0])[0])]]]))
+    with pytest.raises(WorkbenchError, match="source mesh: 1 non-manifold edges"):
+        correspond(fin, p.target, lm, cache=False)
     F = p.target.F
     far = int(np.setdiff1d(F[500], F[0])[0])
     non_manifold = Mesh(p.target.V, np.vstack([F, [[F[0, 0], F[0, 1], far]]]))   # edge (F[0,0], F[0,1]) on 3 faces

@@ -196,6 +196,44 @@ def test_target_with_a_hole_and_a_second_component_is_rigged(tmp_path, caplog):
     assert np.allclose(r.skin.dense().sum(axis=1), 1)
 
 
+def test_a_source_s_flat_and_duplicate_faces_and_stray_vertex_are_dropped_with_its_skin_row(caplog):
+    import dataclasses
+    import logging
+
+    import scipy.sparse as sp
+    from workbench.model import Mesh
+    src, tgt, lm, *_ = _moved(3)
+    V, F, n, m = src.mesh.V, src.mesh.F, src.mesh.n_vertices, src.mesh.n_faces
+    k = lm.source[7].face
+    # a flat face on pair 7's face's first edge, a copy of face 3 (turned), and a vertex on no face
+    worn_mesh = Mesh(np.vstack([V, [[5.0, 5.0, 5.0]]]), np.vstack([F, [[F[k, 0], F[k, 1], F[k, 0]]], F[3, [1, 2, 0]]]))
+    W = sp.vstack([src.skin.weights, src.skin.weights[:1]]).tocsr()
+    worn = dataclasses.replace(src, mesh=worn_mesh, skin=dataclasses.replace(src.skin, weights=W))
+    on_worn = list(lm.source)
+    on_worn[7] = SurfacePoint(m, [0.3, 0.7, 0.0])          # on the flat face: 0.3 F[k, 0] + 0.7 F[k, 1]
+    with caplog.at_level(logging.INFO, logger="workbench.geometry.checks"):
+        r = transfer(worn, tgt, Landmarks(on_worn, lm.target), cache=False)
+    assert "source mesh: dropped 1 zero-area and 1 duplicate faces" in caplog.text
+    assert "source mesh: dropped 1 unreferenced vertices (the first is vertex %d)" % n in caplog.text
+    c = r.correspondence
+    assert np.array_equal(c.source_face_map, np.arange(m)) and np.array_equal(c.source_vertex_map, np.arange(n))
+    assert np.array_equal(r.source.mesh.F, F) and np.array_equal(r.source.mesh.V, src.mesh.V)
+    assert (r.source.skin.weights != src.skin.weights).nnz == 0
+    # pair 7 kept its position, on a face of the source as used
+    assert np.allclose(c.landmarks.source[7].position(src.mesh), SurfacePoint(m, [0.3, 0.7, 0.0]).position(worn_mesh))
+    # and everything is what the source without the defects gives with those pairs
+    clean = transfer(src, tgt, c.landmarks, cache=False)
+    assert clean.correspondence.source_face_map is None and clean.correspondence.source_vertex_map is None
+    assert np.array_equal(r.new_source.V, clean.new_source.V)
+    assert np.array_equal(joint_positions(r.skeleton), joint_positions(clean.skeleton))
+    assert (r.skin.weights != clean.skin.weights).nnz == 0
+    # a correspondence of the worn source carries over; one of another source does not
+    again = transfer(worn, tgt, correspondence=c, cache=False)
+    assert (again.skin.weights != r.skin.weights).nnz == 0
+    with pytest.raises(WorkbenchError, match="for another source"):
+        transfer(src, tgt, correspondence=dataclasses.replace(c, source_vertex_map=np.arange(n + 1)), cache=False)
+
+
 def test_a_cmu_clip_plays_on_makehuman_cmu_rig_by_bone_directions(tmp_path, caplog):
     import logging
     from workbench.assets.makehuman import Shape, load_character

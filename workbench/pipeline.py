@@ -145,6 +145,12 @@ class CorrespondenceResult:
         Where the target had zero-area or duplicate faces, which the stages drop (logged): for
         each face of the target they used (``faired_target``'s faces, which ``final.faces``
         and ``landmarks`` index), its index in the target as given; None when none was dropped.
+    source_face_map : (m_s,) int64 or None
+        The same for the source: for each face of ``new_source`` (the source's faces less its
+        zero-area and duplicate ones), its index in the source as given; None when none was dropped.
+    source_vertex_map : (n_s,) int64 or None
+        For each vertex of ``new_source``, its index in the source as given, where vertices on no
+        face (also those left on none by dropped faces) were dropped (logged); None when none was.
     """
 
     new_source: Mesh
@@ -164,6 +170,8 @@ class CorrespondenceResult:
     posing: PosingResult | None = None
     reference: ReferenceResult | None = None
     target_face_map: np.ndarray | None = None
+    source_face_map: np.ndarray | None = None
+    source_vertex_map: np.ndarray | None = None
 
 
 _STAGE_PARAMS = {"alignment": AlignmentParams, "posing": PosingParams, "reference": ReferenceParams,
@@ -254,15 +262,15 @@ class Pipeline:
         for what, m in (("source", source), ("target", target)):
             if not isinstance(m, Mesh):
                 raise WorkbenchError(f"correspond: {what} must be a Mesh, got {type(m).__name__}")
-        given_target = target
-        source, _ = _checked(source, "source mesh")
-        target, target_face_map = _checked(target, "target mesh", repair_faces=True)
+        given_source, given_target = source, target
+        source, source_face_map, source_vertex_map = _checked(source, "source mesh")
+        target, target_face_map, _ = _checked(target, "target mesh")
         automatic = isinstance(landmarks, str) and landmarks == "auto"
         rows = []
-        # given landmarks name the faces of the target as given; found ones those of the repaired one
-        lm, row = self._landmarks(landmarks, source, target if automatic else given_target)
-        if target_face_map is not None and not automatic:
-            lm = _on_repaired(lm, given_target, target, target_face_map)
+        # given landmarks name the faces of the meshes as given; found ones those of the repaired ones
+        lm, row = self._landmarks(landmarks, *((source, target) if automatic else (given_source, given_target)))
+        if not automatic:
+            lm = _on_repaired(lm, given_source, source, source_face_map, given_target, target, target_face_map)
         rows.append(row)
         posing = self.posing_auto if automatic else self.posing
         passes = self.refinement.params.passes(automatic)
@@ -287,7 +295,8 @@ class Pipeline:
                                     faired_target=fa.faired_target, fitted=fi.fitted, landmarks=lm,
                                     alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings,
                                     refined_landmarks=refined, first_fit=first, posed=po.posed, posing=po,
-                                    reference=fit["reference"], target_face_map=target_face_map)
+                                    reference=fit["reference"], target_face_map=target_face_map,
+                                    source_face_map=source_face_map, source_vertex_map=source_vertex_map)
 
     def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str,
              posing: Posing, *, posed_reference: bool, given: bool) -> dict:
@@ -438,51 +447,70 @@ def stage_seconds(timings) -> dict:
     return out
 
 
-def _checked(mesh: Mesh, what: str, *, repair_faces: bool = False) -> tuple[Mesh, np.ndarray | None]:
-    """Refuse what the method cannot live with; drop unreferenced vertices (logged, with a map back).
+def _checked(mesh: Mesh, what: str) -> tuple[Mesh, np.ndarray | None, np.ndarray | None]:
+    """Drop what the method can live without, logged; refuse the rest.
 
-    Zero-area or duplicate faces and non-manifold edges raise WorkbenchError
-    (:func:`workbench.geometry.checks.check_mesh`), except that with `repair_faces` (the
-    target, whose faces only give its surface) zero-area and duplicate faces are dropped
-    (logged; :func:`workbench.geometry.checks.drop_degenerate_faces`) and the kept faces'
-    indices returned (None when none was dropped). Several components are allowed and logged.
-    Otherwise faces keep their order, so landmarks stay valid; ``Mesh.vertex_map`` of the
-    result maps back to the input's numbering.
+    Zero-area and duplicate faces are dropped (WARNING;
+    :func:`workbench.geometry.checks.drop_degenerate_faces`): neither covers surface of its own,
+    so the surface stays. Then vertices on no face are dropped (INFO;
+    :func:`workbench.geometry.checks.clean_mesh`; ``Mesh.vertex_map`` of the result maps back to
+    the input's numbering). Non-manifold edges raise WorkbenchError
+    (:func:`workbench.geometry.checks.check_mesh`); several components are allowed and logged.
+    Kept faces keep their order.
+
+    Returns
+    -------
+    mesh : Mesh
+        The repaired mesh (the input itself when nothing was dropped).
+    face_map : (m_kept,) int64 or None
+        Each kept face's index in the input; None when no face was dropped.
+    vertex_map : (n_kept,) int64 or None
+        Each kept vertex's index in the input; None when no vertex was dropped.
     """
     import logging
 
     from .geometry.checks import check_mesh, clean_mesh, drop_degenerate_faces
 
-    face_map = None
-    if repair_faces:
-        repaired, kept = drop_degenerate_faces(mesh, what=what)
-        if repaired is not mesh:
-            mesh, face_map = repaired, kept
+    face_map = vertex_map = None
+    repaired, kept = drop_degenerate_faces(mesh, what=what)
+    if repaired is not mesh:
+        mesh, face_map = repaired, kept
     report = check_mesh(mesh, what=what)
     if report.n_components > 1:
         logging.getLogger(__name__).info("%s has %d components", what, report.n_components)
     if len(report.unreferenced_vertices):
-        mesh, _ = clean_mesh(mesh, what=what)
-    return mesh, face_map
+        mesh, vertex_map = clean_mesh(mesh, what=what)
+    return mesh, face_map, vertex_map
 
 
-def _on_repaired(lm: Landmarks, given: Mesh, repaired: Mesh, face_map: np.ndarray) -> Landmarks:
-    """The landmarks with their target points on the repaired target: a kept face's points keep their
+def _on_repaired(lm: Landmarks, given_source: Mesh, source: Mesh, source_face_map: np.ndarray | None,
+                 given_target: Mesh, target: Mesh, target_face_map: np.ndarray | None) -> Landmarks:
+    """The landmarks on the repaired meshes (:func:`_checked`): a kept face's points keep their
     barycentric coordinates (renumbered face), a dropped face's move to their closest point (the same
     position: a dropped face covers no surface of its own)."""
+    if source_face_map is None and target_face_map is None:
+        return lm
+    return Landmarks(_points_on_repaired(lm.source, given_source, source, source_face_map),
+                     _points_on_repaired(lm.target, given_target, target, target_face_map), weights=lm.weights)
+
+
+def _points_on_repaired(points: list, given: Mesh, repaired: Mesh, face_map: np.ndarray | None) -> list:
+    """Surface points of `given` as surface points of `repaired` (see :func:`_on_repaired`)."""
     from .geometry.closest import ClosestPointQuery
     from .model import SurfacePoint
 
+    if face_map is None:
+        return list(points)
     new_index = np.full(given.n_faces, -1, dtype=np.int64)
     new_index[face_map] = np.arange(len(face_map))
-    target = [SurfacePoint(int(new_index[p.face]), p.barycentric) if new_index[p.face] >= 0 else None
-              for p in lm.target]
-    lost = [k for k, p in enumerate(target) if p is None]
+    moved = [SurfacePoint(int(new_index[p.face]), p.barycentric) if new_index[p.face] >= 0 else None
+             for p in points]
+    lost = [k for k, p in enumerate(moved) if p is None]
     if lost:
-        hits = ClosestPointQuery(repaired.V, repaired.F).query([lm.target[k].position(given) for k in lost])
+        hits = ClosestPointQuery(repaired.V, repaired.F).query([points[k].position(given) for k in lost])
         for i, k in enumerate(lost):
-            target[k] = SurfacePoint(int(hits.faces[i]), hits.barycentric[i])
-    return Landmarks(lm.source, target, weights=lm.weights)
+            moved[k] = SurfacePoint(int(hits.faces[i]), hits.barycentric[i])
+    return moved
 
 
 def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache: bool | str = True,

@@ -51,7 +51,9 @@ class TransferResult:
     character : Character
         The target mesh rigged with `skeleton` and `skin`, moving with `motion`.
     source : Character
-        The source as used (in its bind pose).
+        The source as used: in its bind pose, and without the zero-area and duplicate faces and
+        the vertices on no face that the correspondence dropped (their skin rows with them;
+        ``correspondence.source_vertex_map`` and ``source_face_map`` map back).
     correspondence : CorrespondenceResult
     joints : JointResult
     orientation : OrientationResult
@@ -129,6 +131,28 @@ def _check_source(source: Character) -> Character:
     return bind_pose_character(source)
 
 
+def _as_corresponded(source: Character, correspondence: CorrespondenceResult) -> Character:
+    """The source as its correspondence used it: the faces and vertices that
+    :func:`workbench.pipeline.correspond` dropped (zero-area and duplicate faces, vertices on no
+    face) dropped here too, the kept vertices' skin rows kept; `source` itself when none was."""
+    if not isinstance(correspondence, CorrespondenceResult):
+        raise WorkbenchError(f"transfer: correspondence must be a CorrespondenceResult, "
+                             f"got {type(correspondence).__name__}")
+    new, n = correspondence.new_source, source.mesh.n_vertices
+    keep, faces = correspondence.source_vertex_map, correspondence.source_face_map
+    if keep is None and faces is None:
+        if new.n_vertices != n or new.n_faces != source.mesh.n_faces:
+            raise WorkbenchError("transfer: the given correspondence is for another source")
+        return source
+    keep = np.arange(n) if keep is None else keep
+    if len(keep) != new.n_vertices or (len(keep) and keep.max() >= n) or \
+            (faces is not None and (faces.max() >= source.mesh.n_faces or len(faces) != new.n_faces)):
+        raise WorkbenchError("transfer: the given correspondence is for another source")
+    mesh = dataclasses.replace(new, V=source.mesh.V[keep], name=source.mesh.name)
+    skin = dataclasses.replace(source.skin, weights=source.skin.weights[keep])
+    return dataclasses.replace(source, mesh=mesh, skin=skin)
+
+
 class TransferPipeline:
     """The correspondence stages and the transfer stages, each with its parameters."""
 
@@ -151,8 +175,7 @@ class TransferPipeline:
         source = _check_source(source)
         if correspondence is None:
             correspondence = self.correspondence.run(source.mesh, target, landmarks)
-        elif correspondence.new_source.n_vertices != source.mesh.n_vertices:
-            raise WorkbenchError("transfer: the given correspondence is for another source")
+        source = _as_corresponded(source, correspondence)
         rows = [dict(r) for r in correspondence.timings.to_dict("records")]
         rig = self.rig(source, target, correspondence.new_source,
                        frame_rotation=correspondence.alignment.transform.R)

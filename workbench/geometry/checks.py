@@ -281,11 +281,11 @@ def drop_degenerate_faces(mesh: Mesh, *, what: str | None = None,
                           area_tol: float = 1e-12) -> tuple[Mesh, np.ndarray]:
     """Drop zero-area and duplicate faces, logged at WARNING level.
 
-    For a mesh whose faces only describe a surface (the correspondence's target,
-    which gives closest points and is faired, but whose topology nothing keeps):
-    a zero-area face covers no surface and a duplicate covers its surface twice, so
-    the surface stays the same. Vertices left on no face stay; :func:`clean_mesh`
-    drops them.
+    A zero-area face covers no surface and a duplicate covers its surface twice, so
+    the surface stays the same; the correspondence drops both on either mesh
+    (``pipeline._checked``), the target's only giving closest points and the
+    source's no deformation gradient. Vertices left on no face stay;
+    :func:`clean_mesh` drops them.
 
     Parameters
     ----------
