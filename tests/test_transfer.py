@@ -232,6 +232,10 @@ def test_a_source_s_flat_and_duplicate_faces_and_stray_vertex_are_dropped_with_i
     assert (again.skin.weights != r.skin.weights).nnz == 0
     with pytest.raises(WorkbenchError, match="for another source"):
         transfer(src, tgt, correspondence=dataclasses.replace(c, source_vertex_map=np.arange(n + 1)), cache=False)
+    from workbench.transfer import TransferPipeline
+    with pytest.raises(WorkbenchError, match=f"new source has {n} vertices, the source {n + 1} .*TransferResult.source"):
+        TransferPipeline(cache=False).rig(worn, tgt, c.new_source)
+    assert TransferPipeline(cache=False).rig(r.source, tgt, c.new_source)["skin"].n_vertices == tgt.n_vertices
 
 
 def test_a_cmu_clip_plays_on_makehuman_cmu_rig_by_bone_directions(tmp_path, caplog):

@@ -201,7 +201,9 @@ class TransferPipeline:
         """
         if new_source.n_vertices != source.mesh.n_vertices:
             raise WorkbenchError(f"transfer: the new source has {new_source.n_vertices} vertices, "
-                                 f"the source {source.mesh.n_vertices}")
+                                 f"the source {source.mesh.n_vertices} (where the correspondence dropped "
+                                 f"vertices on no face, give the source as it used it: transfer(..., "
+                                 f"correspondence=...) does that, and TransferResult.source is it)")
         rows = []
         W = source.skin.weights
 
