@@ -10,10 +10,10 @@
 * unreferenced vertices: they get zero area and make ``M^-1`` infinite ->
   **repaired** by :func:`clean_mesh`, which drops them (logged) and returns the
   map back to the input's numbering;
-* on a mesh whose faces only carry a surface (the correspondence's target), zero-area
-  and duplicate faces can be **repaired** too: :func:`drop_degenerate_faces` drops
-  them (logged) and returns the kept faces' indices; a zero-area face covers no
-  surface, and a duplicate covers the same surface twice;
+* zero-area and duplicate faces can be **repaired** too, as the correspondence does on
+  both of its meshes: :func:`drop_degenerate_faces` drops them (logged) and returns the
+  kept faces' indices; a zero-area face covers no surface, and a duplicate covers the
+  same surface twice (:func:`check_mesh` itself still refuses them);
 * several connected components, boundary edges and inconsistently oriented
   edges: the method copes with them -> **reported only**.
 
