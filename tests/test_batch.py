@@ -244,6 +244,22 @@ def test_cli_exit_codes_and_printed_failures(tube, cluster, tmp_path, capsys):
     assert not (tmp_path / "c").exists()
 
 
+def test_batch_fast_option_sets_the_fast_preset(tube, tmp_path, monkeypatch):
+    import workbench.batch as batch_module
+    from workbench.pipeline import fast_params
+
+    seen = []
+    monkeypatch.setattr(batch_module, "batch_transfer",
+                        lambda *a, params=None, **k: seen.append(params) or pd.DataFrame({"ok": [True]}))
+    base = ["--source", str(tube / "src.dae"), "--targets", str(tube / "targets" / "wide.obj"),
+            "--auto-landmarks", "--out", str(tmp_path / "o")]
+    p = argparse.ArgumentParser(prog="workbench")
+    add_batch_parser(p.add_subparsers(dest="command", required=True))
+    for extra in ([], ["--fast"], ["--fast", "--refine-passes", "1"]):
+        batch_module.run_batch_args(p.parse_args(["batch", *base, *extra]))
+    assert seen[0] == {} and seen[1] == fast_params() and seen[2] == {**fast_params(), "refine_passes": 1}
+
+
 def _worker_env(_):
     import os
     return {k: os.environ.get(k) for k in ("MALLOC_TRIM_THRESHOLD_", "OPENBLAS_NUM_THREADS", "IGL_NUM_THREADS",

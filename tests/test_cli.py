@@ -120,6 +120,21 @@ def test_transfer_command_from_the_makehuman_exporter(demo_out, tmp_path, capsys
     assert rep["retarget"] == "rest" and json.loads((tmp_path / "t0" / "report.json").read_text())["retarget"] == "pose"
 
 
+def test_transfer_options_set_the_fast_preset_and_refine_passes_override_it():
+    from workbench.cli import build_parser, transfer_params
+
+    def params(*extra):
+        args = build_parser().parse_args(["transfer", "--source", "s.dae", "--target", "t.obj", "--auto-landmarks",
+                                          "--out", "o", *extra])
+        return transfer_params(args)
+
+    assert params()["refine_passes"] is None and "rest_frames" not in params()
+    assert params("--refine-passes", "2")["refine_passes"] == 2
+    assert params("--fast")["refine_passes"] == 0 and params("--fast")["rest_frames"] == "aligned"
+    assert params("--fast", "--refine-passes", "1")["refine_passes"] == 1
+    assert params("--fast", "--skin-method", "closest")["method"] == "closest"
+
+
 def test_demo_character_reads_back_in_pycollada_and_assimp(demo_out):
     collada = pytest.importorskip("collada")
     from test_collada import assimp_pose, assimp_scene

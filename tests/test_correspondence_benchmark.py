@@ -11,10 +11,11 @@ pytestmark = pytest.mark.assets
 
 
 def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
-    df = bench.run_benchmark(out=tmp_path, methods=("workbench", "closest"), landmark_modes=("truth",),
-                             shapes=("child",), remeshes=("decimate",), poses=(), progress=False, repeats=2)
+    df = bench.run_benchmark(out=tmp_path, methods=("workbench", "workbench_fast", "closest"),
+                             landmark_modes=("truth",), shapes=("child",), remeshes=("decimate",), poses=(),
+                             progress=False, repeats=2)
     csv = pd.read_csv(tmp_path / "correspondence.csv")
-    assert list(csv.method) == ["workbench", "closest"] and list(df.method) == list(csv.method)
+    assert list(csv.method) == ["workbench", "workbench_fast", "closest"] and list(df.method) == list(csv.method)
     assert (csv.seconds > 0).all() and (csv.peak_MiB >= 0).all()
     assert set(csv.memory_method) <= {"VmHWM", "ru_maxrss"} and (csv.repeats == 2).all()
     assert (csv.seconds_min <= csv.seconds).all() and (csv.seconds <= csv.seconds_max).all()
@@ -22,6 +23,11 @@ def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     # the paired ratio: 1 for ours, and within what the spreads of the two allow for the other
     assert ours.x_ours == 1.0
     assert closest.seconds_min / ours.seconds_max <= closest.x_ours <= closest.seconds_max / ours.seconds_min
+    # the fast preset: no landmark-shaped frames, its own paired column, and still far better than closest point
+    fast = csv.set_index("method").loc["workbench_fast"]
+    assert fast.x_fast == 1.0 and ours.x_fast == pytest.approx(1 / fast.x_ours, rel=0.5)
+    assert ours["s_reference"] > 0 and np.isnan(fast["s_reference"])
+    assert fast["mean_%"] < 0.3 < closest["mean_%"]
     # the fit beats closest point by far on the child (0.11 against 1.04 % mean on the full benchmark)
     assert ours["mean_%"] < 0.3 < closest["mean_%"] and ours["p95_%"] < closest["p95_%"]
     assert ours["s_fitting"] > 0 and ours.n_landmarks == 60 and ours["lr_swap_%"] == 0
@@ -31,13 +37,13 @@ def test_one_pair_writes_the_tables_the_plot_and_the_run_facts(tmp_path):
     assert f"Machine: cpu {machine_facts()['cpu']}, cores " in text     # seconds from another CPU are not comparable
     assert "`workbench experiments correspondence --repeats 2`" in text
     assert "| child/decimate-0.4 | truth | workbench |" in text
-    assert "## Against the issue's targets" in text
+    assert "## Against the issue's targets" in text and "## The fast preset against the targets" in text
     assert "- truth landmarks: mean <= half the best peer's on 1 of 1" in text
     assert (tmp_path / "correspondence_cumulative.png").stat().st_size > 0
     assert not (tmp_path / "correspondence_posed.csv").exists()
     # every method's errors per body part of the source; the parts' sums add up to the mean
     parts = pd.read_csv(tmp_path / "correspondence_parts.csv")
-    assert set(parts.method) == {"workbench", "closest"} and parts.part.nunique() == 14
+    assert set(parts.method) == {"workbench", "workbench_fast", "closest"} and parts.part.nunique() == 14
     for method, g in parts.groupby("method"):
         assert g.vertices.sum() == 13380
         assert g["sum_%"].sum() / 13380 == pytest.approx(csv.set_index("method").loc[method, "mean_%"])
@@ -123,6 +129,23 @@ def test_the_target_check_takes_the_best_peer_per_column_and_the_faster_nricp_pe
         bench.target_check(_rows(ours_auto_mean=0.15)))
     slow = bench._targets_text(bench.target_check(_rows(ours_seconds=11.0)))
     assert "<= 10 s on 0 of 1" in slow
+
+
+def test_the_target_check_judges_the_fast_preset_by_its_own_paired_speed_ups():
+    rows = _rows()
+    fast = rows[rows.method == "workbench"].assign(method="workbench_fast", seconds=2.0, x_ours=2 / 3)
+    fast["mean_%"] = [0.11, 0.22]
+    table = pd.concat([rows, fast], ignore_index=True)
+    table["x_fast"] = table.seconds / 2.0                    # sumner 6x, amberg 12x over the fast preset
+    check = bench.target_check(table, ours="workbench_fast").set_index("landmarks")
+    assert check.loc["truth", "x_nricp"] == 6.0 and check.loc["truth", "seconds"] == 2.0
+    assert check.loc["truth", "mean_ratio"] == pytest.approx(0.44)
+    assert check.loc["auto", "auto_over_truth"] == pytest.approx(2.0)    # its own auto over its own truth
+    assert bench.target_check(table).set_index("landmarks").loc["truth", "x_nricp"] == 4.0
+    with pytest.raises(WorkbenchError, match="lacks the columns"):
+        bench.target_check(rows, ours="workbench_fast")
+    with pytest.raises(WorkbenchError, match="ours must be one of"):
+        bench.target_check(table, ours="closest")
 
 
 def test_the_target_check_refuses_a_table_without_its_columns():

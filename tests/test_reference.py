@@ -52,6 +52,17 @@ def test_automatic_landmarks_keep_the_aligned_frames():
     assert Pipeline(cache=False, **automatic_params()).reference.params.rest_frames == "aligned"
 
 
+def test_the_fast_preset_keeps_the_aligned_frames_and_skips_the_refit_and_given_keys_win():
+    from workbench.pipeline import Pipeline, automatic_params, fast_params
+
+    fast = Pipeline(cache=False, **fast_params())
+    assert fast.reference.params.rest_frames == "aligned"
+    assert fast.refinement.params.passes(True) == 0 and fast.refinement.params.passes(False) == 0
+    both = Pipeline(cache=False, **{**automatic_params(), **fast_params()})
+    assert both.refinement.params.passes(True) == 0 and both.fitting.params.mu3 == automatic_params()["mu3"]
+    assert Pipeline(cache=False, **{**fast_params(), "refine_passes": 1}).refinement.params.passes(True) == 1
+
+
 @pytest.mark.assets
 def test_landmark_frames_undo_the_slides_on_the_resampled_tall_heavy_man():
     # the correspondence benchmark's pair whose p95 failed with the aligned frames: its left arm slid

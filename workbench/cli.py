@@ -149,6 +149,18 @@ _CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment"
                 "fitting", "final model")
 
 
+def transfer_params(args) -> dict:
+    """The keyword parameters of :func:`workbench.transfer` that ``workbench transfer``'s options set:
+    ``--fast`` adds :func:`workbench.pipeline.fast_params`, which a given ``--refine-passes`` overrides."""
+    from .pipeline import fast_params
+
+    params = fast_params() if args.fast else {}
+    if args.refine_passes is not None or not args.fast:
+        params["refine_passes"] = args.refine_passes
+    return {**params, "method": args.skin_method, "max_influences": args.max_influences, "mode": args.orientation,
+            "retarget": args.retarget}
+
+
 def _cmd_transfer(args) -> int:
     from .io import load_mesh, load_source
     from .stages.retarget import parse_names_map
@@ -165,8 +177,7 @@ def _cmd_transfer(args) -> int:
         import dataclasses
         target = dataclasses.replace(target, name=Path(args.target).stem)
     landmarks = "auto" if args.auto_landmarks else args.landmarks
-    params = {"method": args.skin_method, "max_influences": args.max_influences, "mode": args.orientation,
-              "refine_passes": args.refine_passes, "retarget": args.retarget}
+    params = transfer_params(args)
     t0 = time.perf_counter()
     r = transfer(source, target, landmarks=landmarks, cache=not args.no_cache, **params)
     paths = r.save(args.out, overwrite=args.overwrite, inputs=inputs)
@@ -271,6 +282,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--refine-passes", type=int, default=None,
                     help="refits with landmarks re-estimated from the last fit (default: 1 with "
                          "--auto-landmarks, 0 with --landmarks)")
+    tr.add_argument("--fast", action="store_true",
+                    help="the fast preset (workbench.pipeline.fast_params): no landmark-shaped rest frames "
+                         "and no refit, about 1.4x (given landmarks) to 2x (automatic ones) faster, a little "
+                         "less accurate")
     tr.add_argument("--no-cache", action="store_true", help="recompute every stage")
     tr.set_defaults(func=_cmd_transfer)
 

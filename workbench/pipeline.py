@@ -29,7 +29,7 @@ from .stages.reference import Reference, ReferenceParams, ReferenceResult
 
 __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams",
            "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "AUTO_SYMMETRIC", "LANDMARK_LATE_ENTRIES",
-           "LANDMARK_LATE_ITERATIONS", "automatic_params",
+           "LANDMARK_LATE_ITERATIONS", "automatic_params", "fast_params",
            "fitting_reference"]
 
 #: The fitting's landmark weight for automatic landmarks (when ``mu3`` is not given).
@@ -87,6 +87,26 @@ def automatic_params() -> dict:
     """
     return {"mu3": AUTO_LANDMARK_MU3, "refine_passes": 1, "pose_threshold": AUTO_POSE_THRESHOLD,
             "pose_iterations": AUTO_POSE_ITERATIONS, "symmetric": AUTO_SYMMETRIC, "rest_frames": "aligned"}
+
+
+def fast_params() -> dict:
+    """The fast preset: ``correspond(.., **fast_params())`` skips what costs the most time for the least accuracy.
+
+    Given landmarks keep the aligned source's rest frames (``rest_frames="aligned"``: no
+    :mod:`workbench.stages.reference` stage, and its late entries' longer caps), and automatic
+    ones get no refit (``refine_passes=0``, :mod:`workbench.stages.refinement`). Measured on the
+    benchmark's three 13380 -> 5353 pairs (2026-12-24, AMD EPYC, mean / p95 % of the height,
+    one process): true landmarks 0.0661-0.1027 / 0.176-0.280 % in 4.0-4.6 s by default,
+    0.0686-0.1079 / 0.185-0.293 % in 2.9-3.2 s with this preset; automatic landmarks
+    0.112-0.193 / 0.40-0.99 % in 6.3-6.7 s, 0.118-0.199 / 0.41-1.00 % in 3.0-3.1 s. The means stay
+    under half of the best peer's (trimesh's non-rigid ICPs), and the benchmark runs the preset
+    beside the default (``workbench_fast`` in ``reports/correspondence.md``). Keys given beside it
+    win: ``{**fast_params(), "refine_passes": 1}``.
+
+    >>> sorted(fast_params().items())
+    [('refine_passes', 0), ('rest_frames', 'aligned')]
+    """
+    return {"rest_frames": "aligned", "refine_passes": 0}
 
 
 @dataclass(frozen=True)

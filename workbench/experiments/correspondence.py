@@ -10,6 +10,8 @@ vertices by farthest-point sampling with their true target positions;
 ``auto``: found without input), it runs:
 
 - ``workbench``: :func:`workbench.correspond`;
+- ``workbench_fast``: the same with :func:`~workbench.pipeline.fast_params` (no
+  landmark-shaped rest frames, no refit of automatic landmarks);
 - ``closest``: similarity alignment + closest point on the target;
 - ``nricp_amberg`` and ``nricp_sumner``: trimesh's non-rigid ICPs, started from
   the same alignment with the same landmarks (scaled so the target is 1.75
@@ -19,7 +21,7 @@ A second table (``correspondence_posed.csv`` and a section of the Markdown)
 runs the same on targets in a T-pose (:func:`~workbench.experiments.datasets.posed_variant`:
 the arms raised 50 deg out of MakeHuman's A-pose, decimated), where the source's
 pose is not the target's: ``workbench``, ``workbench_unposed`` (the same without
-the posing stage, ``pose="none"``), ``closest`` and ``nricp_sumner``.
+the posing stage, ``pose="none"``), ``workbench_fast``, ``closest`` and ``nricp_sumner``.
 
 Errors are distances of every source vertex's new position to its true
 position on the target, in % of the target's height; ``heldout`` is the mean
@@ -58,11 +60,13 @@ from .memory import PeakMemory
 from .timing import machine_line
 
 __all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark",
-           "target_check", "METHODS", "POSED_METHODS", "REGIONS", "PEERS"]
+           "target_check", "METHODS", "POSED_METHODS", "PAIRED", "REGIONS", "PEERS"]
 
-METHODS = ("workbench", "closest", "nricp_amberg", "nricp_sumner")
+METHODS = ("workbench", "workbench_fast", "closest", "nricp_amberg", "nricp_sumner")
+#: our configurations whose seconds the other methods' are paired with, and the column of that ratio
+PAIRED = {"workbench": "x_ours", "workbench_fast": "x_fast"}
 #: the methods of the posed-target table (``workbench_unposed``: our pipeline with ``pose="none"``)
-POSED_METHODS = ("workbench", "workbench_unposed", "closest", "nricp_sumner")
+POSED_METHODS = ("workbench", "workbench_unposed", "workbench_fast", "closest", "nricp_sumner")
 THRESHOLDS = np.linspace(0.0, 5.0, 101)
 #: the Markdown's body regions: fine body parts (:data:`~workbench.experiments.characters.PARTS`) merged
 REGIONS = {"head": ("head",), "trunk": ("trunk",), "arms": ("upper arm", "forearm"), "hands": ("hand",),
@@ -200,17 +204,19 @@ def _check_repeats(repeats) -> int:
 def _run_method(method: str, pair: CorrespondencePair, landmarks: str, lm: Landmarks, aligned: Mesh,
                 cache: bool) -> tuple[np.ndarray, float, dict, PeakMemory]:
     """One timed run of `method`: new source positions, wall seconds, our stages' seconds, memory."""
-    from ..pipeline import automatic_params, correspond, stage_seconds
+    from ..pipeline import automatic_params, correspond, fast_params, stage_seconds
 
     per_stage = {}
     with PeakMemory() as peak:
         t1 = time.perf_counter()
-        if method in ("workbench", "workbench_unposed"):
+        if method in ("workbench", "workbench_unposed", "workbench_fast"):
             # as correspond(.., "auto"): a weak first fit, then one refit with refined pairs,
             # each posed only where the pose differs clearly
             weight = automatic_params() if landmarks == "auto" else {}
             if method == "workbench_unposed":
                 weight["pose"] = "none"
+            if method == "workbench_fast":
+                weight.update(fast_params())
             res = correspond(pair.source, pair.target, lm, cache=cache, **weight)
             X = res.new_source.V
             per_stage = {f"s_{k.split(' ')[0]}": v for k, v in stage_seconds(res.timings).items()}
@@ -261,7 +267,7 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
             runs[method].append(_run_method(method, pair, landmarks, lm, aligned, cache))
     # each repeat runs every method in turn, so a method's time over ours in the same repeat is a
     # paired ratio: a slow or fast moment of the shared machine scales both
-    ours_s = np.array([r[1] for r in runs["workbench"]]) if "workbench" in runs else None
+    paired = {col: np.array([r[1] for r in runs[m]]) for m, col in PAIRED.items() if m in runs}
     for method in methods:
         X = runs[method][0][0]
         for k, (Xk, *_rest) in enumerate(runs[method][1:], start=2):
@@ -278,7 +284,8 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
             "source_vertices": pair.source.n_vertices, "target_vertices": pair.target.n_vertices,
             "n_landmarks": len(lm), "seconds": float(np.median(seconds)), "seconds_min": float(seconds.min()),
             "seconds_max": float(seconds.max()),
-            "x_ours": float(np.median(seconds / ours_s)) if ours_s is not None else float("nan"),
+            **{col: float(np.median(seconds / base)) for col, base in paired.items()},
+            **({} if "x_ours" in paired else {"x_ours": float("nan")}),
             "repeats": int(repeats), "s_landmarks_found": t_landmarks, **per_stage,
             "peak_MiB": peak.peak_kib / 1024, "memory_method": peak.method, "mean_%": err["mean"], "p95_%": err["p95"],
             "max_%": err["max"], "heldout_%": held_err, "flipped": flipped_triangles(pair.truth, X, pair.source.F),
@@ -352,7 +359,8 @@ def target_check(df: pd.DataFrame, *, ours: str = "workbench") -> pd.DataFrame:
         The benchmark's table (``pair``, ``landmarks``, ``method``, ``seconds``,
         ``x_ours``, ``mean_%``, ``p95_%``), one row per pair, landmarks and method.
     ours : str
-        The method judged.
+        The method judged, a key of :data:`PAIRED` (``workbench`` or ``workbench_fast``):
+        its speed-ups are read from that key's column (``x_ours`` or ``x_fast``).
 
     Returns
     -------
@@ -377,7 +385,9 @@ def target_check(df: pd.DataFrame, *, ours: str = "workbench") -> pd.DataFrame:
     >>> t[["landmarks", "mean_ratio", "p95_ratio", "auto_over_truth", "x_nricp"]].values.tolist()
     [['truth', 0.4, 0.4, nan, 4.0], ['auto', 0.8, 0.8, 2.0, 4.0]]
     """
-    need = {"pair", "landmarks", "method", "seconds", "x_ours", "mean_%", "p95_%"}
+    if ours not in PAIRED:
+        raise WorkbenchError(f"target_check: ours must be one of {list(PAIRED)}, got {ours!r}")
+    need = {"pair", "landmarks", "method", "seconds", PAIRED[ours], "mean_%", "p95_%"}
     if not need <= set(df.columns):
         raise WorkbenchError(f"target_check: the table lacks the columns {sorted(need - set(df.columns))}")
     key = ["pair", "landmarks"]
@@ -395,7 +405,7 @@ def target_check(df: pd.DataFrame, *, ours: str = "workbench") -> pd.DataFrame:
                      "mean_%": r["mean_%"], "peer_mean_%": best_mean, "mean_ratio": r["mean_%"] / best_mean,
                      "p95_%": r["p95_%"], "peer_p95_%": best_p95, "p95_ratio": r["p95_%"] / best_p95,
                      "auto_over_truth": r["mean_%"] / truth, "seconds": r["seconds"],
-                     "x_nricp": nricp.x_ours.min() if len(nricp) else np.nan})
+                     "x_nricp": nricp[PAIRED[ours]].min() if len(nricp) else np.nan})
     return pd.DataFrame(rows, columns=["pair", "landmarks", "target_vertices", "mean_%", "peer_mean_%", "mean_ratio",
                                        "p95_%", "peer_p95_%", "p95_ratio", "auto_over_truth", "seconds", "x_nricp"])
 
@@ -415,6 +425,13 @@ _TARGETS_INTRO = (
     "over the faster of the two non-rigid ICP peers (`x_nricp`, target >= 3; no peer reaches our error, and "
     "the closest-point baseline, ten times worse, is not counted). The time targets name 13380 -> ~5000 vertex "
     "pairs, so the summary counts them on the targets of at most 6000 vertices only.\n\n")
+
+
+_FAST_INTRO = (
+    "The same for `workbench_fast`, our pipeline with `fast_params()`: the aligned source's rest frames "
+    "for given landmarks (no landmark-shaped frames), no refit for automatic ones. Its speed-up is paired "
+    "with its own seconds (`x_fast` in the CSV); automatic over true landmarks compares its own two "
+    "rows.\n\n")
 
 
 def _targets_text(check: pd.DataFrame) -> str:
@@ -443,11 +460,18 @@ def _medians(df: pd.DataFrame) -> pd.DataFrame:
 
 def _table_section(df: pd.DataFrame, heading: str, targets_intro: str) -> str:
     """Markdown: every run, the medians over pairs under `heading`, and the targets' table after
-    `targets_intro` (when the table has what :func:`target_check` needs)."""
+    `targets_intro` (when the table has what :func:`target_check` needs), then the same for the
+    fast preset where it ran."""
     out = _markdown(df) + f"\n{heading} Medians over pairs\n\n" + _markdown(_medians(df))
-    check = target_check(df)
-    if len(check):
-        out += targets_intro + _targets_text(check)
+    if "workbench" in set(df.method):
+        check = target_check(df)
+        if len(check):
+            out += targets_intro + _targets_text(check)
+    if "workbench_fast" in set(df.method):
+        check = target_check(df, ours="workbench_fast")
+        if len(check):
+            out += (f"\n{heading} The fast preset against the targets\n\n" + _FAST_INTRO
+                    + _targets_text(check))
     return out
 
 
@@ -510,7 +534,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
                  f"Machine: {machine_line()}. "
                  f"`seconds`: the method's wall time alone, the stage cache off ({_runs_text(repeats)}); `x_ours`: its "
                  "seconds over ours in the same repeat (paired, so a slow hour of the shared machine cancels), "
-                 "the median over repeats; `peak_MiB`: its "
+                 "the median over repeats (`x_fast` in the CSV: over `workbench_fast`'s); `peak_MiB`: its "
                  "peak resident memory growth (the kernel's high-water mark, `memory_method` in the CSV), "
                  "which costs no time, unlike tracemalloc.\n\n## Every run\n\n")
         fh.write(_table_section(df, "##", _TARGETS_INTRO))
@@ -518,7 +542,7 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
             fh.write("\n## Targets in another pose\n\nThe source rests in MakeHuman's A-pose; each target is "
                      "the variant in a T-pose (upper arms raised to horizontal by its own rig's skin), "
                      "decimated to 40 % and moved. `workbench_unposed` is our pipeline without the posing "
-                     "stage (`pose=\"none\"`). Also in `correspondence_posed.csv`.\n\n")
+                     "stage (`pose=\"none\"`), `workbench_fast` the fast preset. Also in `correspondence_posed.csv`.\n\n")
             fh.write(_table_section(posed, "###", "\n### Against the issue's targets\n\n"
                                                      "As above, on the targets in another pose.\n\n"))
         where = _where_table(parts) if len(parts) else ""
