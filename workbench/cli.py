@@ -284,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "--auto-landmarks, 0 with --landmarks)")
     tr.add_argument("--fast", action="store_true",
                     help="the fast preset (workbench.pipeline.fast_params): no landmark-shaped rest frames "
-                         "and no refit, about 1.4x (given landmarks) to 2x (automatic ones) faster, a little "
+                         "and no refit, 1.3x (given landmarks) to 2x (automatic ones) faster, a little "
                          "less accurate")
     tr.add_argument("--no-cache", action="store_true", help="recompute every stage")
     tr.set_defaults(func=_cmd_transfer)

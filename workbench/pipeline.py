@@ -94,14 +94,20 @@ def fast_params() -> dict:
 
     Given landmarks keep the aligned source's rest frames (``rest_frames="aligned"``: no
     :mod:`workbench.stages.reference` stage, and its late entries' longer caps), and automatic
-    ones get no refit (``refine_passes=0``, :mod:`workbench.stages.refinement`). Measured on the
-    benchmark's three 13380 -> 5353 pairs (2026-12-24, AMD EPYC, mean / p95 % of the height,
-    one process): true landmarks 0.0661-0.1027 / 0.176-0.280 % in 4.0-4.6 s by default,
-    0.0686-0.1079 / 0.185-0.293 % in 2.9-3.2 s with this preset; automatic landmarks
-    0.112-0.193 / 0.40-0.99 % in 6.3-6.7 s, 0.118-0.199 / 0.41-1.00 % in 3.0-3.1 s. The means stay
-    under half of the best peer's (trimesh's non-rigid ICPs), and the benchmark runs the preset
-    beside the default (``workbench_fast`` in ``reports/correspondence.md``). Keys given beside it
-    win: ``{**fast_params(), "refine_passes": 1}``.
+    ones get no refit (``refine_passes=0``, :mod:`workbench.stages.refinement`). The correspondence
+    benchmark runs it as ``workbench_fast`` (2026-12-24, AMD EPYC, ``--repeats 3``; medians over
+    the nine same-pose pairs, mean / p95 % of the height):
+
+    - true landmarks: 0.0903 / 0.249 % in 4.95 s by default, 0.0985 / 0.275 % in 3.77 s; on the
+      three 13380 -> 5353 pairs 3.4-4.0 s, 2.9-3.2x faster than the faster non-rigid ICP
+      (default 2.2-2.4x), every mean and p95 still under half the best peer's;
+    - automatic landmarks: 0.171 / 0.732 % in 7.08 s, 0.187 / 0.899 % in 3.46 s (3.4-3.6x the
+      faster non-rigid ICP on the 5353-vertex pairs, default 1.6-1.8x);
+    - targets in another pose (a T-posed body): given landmarks keep the posed source's frames
+      either way (the same result), but automatic ones need their refit there: 0.221 -> 0.361 %.
+      Keep the default for them.
+
+    Keys given beside it win: ``{**fast_params(), "refine_passes": 1}``.
 
     >>> sorted(fast_params().items())
     [('refine_passes', 0), ('rest_frames', 'aligned')]

@@ -49,8 +49,8 @@ _DEMO = "workbench demo"
 
 #: every file the experiments write, in the order of the page
 ENTRIES = (
-    Entry("Correspondence", "correspondence.md", "our correspondence and its peers (closest point, two non-rigid "
-          "ICPs) against the true positions on remeshed, moved MakeHuman variants: every run and medians", _CORR),
+    Entry("Correspondence", "correspondence.md", "our correspondence (default and fast preset) and its peers "
+          "(closest point, two non-rigid ICPs) against the true positions on remeshed, moved MakeHuman variants: every run and medians", _CORR),
     Entry("Correspondence", "correspondence.csv", "the same, one row per pair, landmark kind and method", _CORR),
     Entry("Correspondence", "correspondence_posed.csv", "the same methods (and ours without its posing stage) "
           "on targets in a T-pose: the source's arms are 50 deg lower than the target's", _CORR),
