@@ -99,7 +99,7 @@ def test_bad_parameters_and_too_few_pairs_are_refused():
 
 
 @pytest.mark.assets
-def test_a_t_posed_target_is_met_with_posing_and_missed_without():
+def test_a_t_posed_target_is_met_with_posing_and_missed_without(caplog):
     from workbench.experiments.datasets import correspondence_pair
     from workbench.metrics import correspondence_errors
     from workbench.pipeline import correspond
@@ -114,6 +114,15 @@ def test_a_t_posed_target_is_met_with_posing_and_missed_without():
     assert posed.posing.residual.mean() < 0.2 * posed.posing.residual_before.mean()
     assert e_posed["mean"] < 0.5 * e_plain["mean"] and e_posed["p95"] < 0.5 * e_plain["p95"]
     assert e_posed["mean"] < 0.4 and e_posed["p95"] < 1.5
+
+    # the fast preset skips the refit: it says so where the pose differs, and the refit pays there
+    import logging
+    from workbench.pipeline import fast_params
+    assert "skips the refit" not in caplog.text                   # the default refits
+    with caplog.at_level(logging.WARNING, logger="workbench.pipeline"):
+        fast = correspond(p.source, p.target, "auto", cache=False, **fast_params())
+    assert fast.first_fit is None and "skips the refit" in caplog.text
+    assert correspondence_errors(fast.new_source.V, p.truth, p.height)["mean"] > e_posed["mean"]
 
 
 @pytest.mark.assets

@@ -105,7 +105,8 @@ def fast_params() -> dict:
       faster non-rigid ICP on the 5353-vertex pairs, default 1.6-1.8x);
     - targets in another pose (a T-posed body): given landmarks keep the posed source's frames
       either way (the same result), but automatic ones need their refit there: 0.221 -> 0.361 %.
-      Keep the default for them.
+      Keep the default for them; ``correspond`` logs a WARNING when it skips the refit of
+      automatic landmarks on a pose that differs.
 
     Keys given beside it win: ``{**fast_params(), "refine_passes": 1}``.
 
@@ -304,6 +305,12 @@ class Pipeline:
         # provisional: their fit keeps the aligned source's rest frames; the last fit's may be the posed ones
         fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing,
                         posed_reference=not automatic and passes == 0, given=not automatic)
+        if automatic and passes == 0 and fit["posing"].differs:
+            import logging
+            logging.getLogger(__name__).warning(
+                "correspond: the target's pose differs from the source's and refine_passes=0 skips the refit "
+                "of the automatic landmarks (the fast preset does); on the benchmark's T-posed targets the "
+                "refit lowered the mean error from 0.36 to 0.22 % of the height (median)")
         first, refined = None, None
         for k in range(passes):
             first = fit["final"].new_source if first is None else first
