@@ -8,6 +8,7 @@ affects. :func:`correspond` is the public entry point.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import time
 from dataclasses import dataclass, field
@@ -26,6 +27,8 @@ from .stages.fitting import Fitting, FittingParams, FittingResult
 from .stages.posing import Posing, PosingParams, PosingResult
 from .stages.refinement import Refinement, RefinementParams
 from .stages.reference import Reference, ReferenceParams, ReferenceResult
+
+logger = logging.getLogger(__name__)
 
 __all__ = ["correspond", "CorrespondenceResult", "Pipeline", "AutoLandmarks", "AutoLandmarksParams",
            "AUTO_LANDMARK_MU3", "AUTO_POSE_THRESHOLD", "AUTO_SYMMETRIC", "LANDMARK_LATE_ENTRIES",
@@ -306,8 +309,7 @@ class Pipeline:
         fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing,
                         posed_reference=not automatic and passes == 0, given=not automatic)
         if automatic and passes == 0 and fit["posing"].differs:
-            import logging
-            logging.getLogger(__name__).warning(
+            logger.warning(
                 "correspond: the target's pose differs from the source's and refine_passes=0 skips the refit "
                 "of the automatic landmarks (the fast preset does); on the benchmark's T-posed targets the "
                 "refit lowered the mean error from 0.36 to 0.22 % of the height (median)")
@@ -500,8 +502,6 @@ def _checked(mesh: Mesh, what: str) -> tuple[Mesh, np.ndarray | None, np.ndarray
     vertex_map : (n_kept,) int64 or None
         Each kept vertex's index in the input; None when no vertex was dropped.
     """
-    import logging
-
     from .geometry.checks import check_mesh, clean_mesh, drop_degenerate_faces
 
     face_map = vertex_map = None
@@ -510,7 +510,7 @@ def _checked(mesh: Mesh, what: str) -> tuple[Mesh, np.ndarray | None, np.ndarray
         mesh, face_map = repaired, kept
     report = check_mesh(mesh, what=what)
     if report.n_components > 1:
-        logging.getLogger(__name__).info("%s has %d components", what, report.n_components)
+        logger.info("%s has %d components", what, report.n_components)
     if len(report.unreferenced_vertices):
         mesh, vertex_map = clean_mesh(mesh, what=what)
     return mesh, face_map, vertex_map

@@ -284,8 +284,8 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
             "source_vertices": pair.source.n_vertices, "target_vertices": pair.target.n_vertices,
             "n_landmarks": len(lm), "seconds": float(np.median(seconds)), "seconds_min": float(seconds.min()),
             "seconds_max": float(seconds.max()),
-            **{col: float(np.median(seconds / base)) for col, base in paired.items()},
-            **({} if "x_ours" in paired else {"x_ours": float("nan")}),
+            **{col: float(np.median(seconds / paired[col])) if col in paired else float("nan")
+               for col in PAIRED.values()},
             "repeats": int(repeats), "s_landmarks_found": t_landmarks, **per_stage,
             "peak_MiB": peak.peak_kib / 1024, "memory_method": peak.method, "mean_%": err["mean"], "p95_%": err["p95"],
             "max_%": err["max"], "heldout_%": held_err, "flipped": flipped_triangles(pair.truth, X, pair.source.F),
@@ -463,15 +463,12 @@ def _table_section(df: pd.DataFrame, heading: str, targets_intro: str) -> str:
     `targets_intro` (when the table has what :func:`target_check` needs), then the same for the
     fast preset where it ran."""
     out = _markdown(df) + f"\n{heading} Medians over pairs\n\n" + _markdown(_medians(df))
-    if "workbench" in set(df.method):
-        check = target_check(df)
+    intros = {"workbench": targets_intro,
+              "workbench_fast": f"\n{heading} The fast preset against the targets\n\n" + _FAST_INTRO}
+    for ours, intro in intros.items():
+        check = target_check(df, ours=ours) if ours in set(df.method) else ()
         if len(check):
-            out += targets_intro + _targets_text(check)
-    if "workbench_fast" in set(df.method):
-        check = target_check(df, ours="workbench_fast")
-        if len(check):
-            out += (f"\n{heading} The fast preset against the targets\n\n" + _FAST_INTRO
-                    + _targets_text(check))
+            out += intro + _targets_text(check)
     return out
 
 
