@@ -257,7 +257,8 @@ def test_batch_fast_option_sets_the_fast_preset(tube, tmp_path, monkeypatch):
     add_batch_parser(p.add_subparsers(dest="command", required=True))
     for extra in ([], ["--fast"], ["--fast", "--refine-passes", "1"]):
         batch_module.run_batch_args(p.parse_args(["batch", *base, *extra]))
-    assert seen[0] == {} and seen[1] == fast_params() and seen[2] == {**fast_params(), "refine_passes": 1}
+    assert seen[0] == {} and seen[1] == fast_params()
+    assert seen[2] == {"rest_frames": "aligned", "refine_passes": 1}      # a given count holds on every target
 
 
 def _worker_env(_):

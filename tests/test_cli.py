@@ -130,8 +130,10 @@ def test_transfer_options_set_the_fast_preset_and_refine_passes_override_it():
 
     assert params()["refine_passes"] is None and "rest_frames" not in params()
     assert params("--refine-passes", "2")["refine_passes"] == 2
-    assert params("--fast")["refine_passes"] == 0 and params("--fast")["rest_frames"] == "aligned"
-    assert params("--fast", "--refine-passes", "1")["refine_passes"] == 1
+    fast = params("--fast")
+    assert fast["refine_passes"] is None and fast["refine_where"] == "posed" and fast["rest_frames"] == "aligned"
+    given = params("--fast", "--refine-passes", "1")              # that many refits, on every target
+    assert given["refine_passes"] == 1 and "refine_where" not in given and given["rest_frames"] == "aligned"
     assert params("--fast", "--skin-method", "closest")["method"] == "closest"
 
 

@@ -115,14 +115,19 @@ def test_a_t_posed_target_is_met_with_posing_and_missed_without(caplog):
     assert e_posed["mean"] < 0.5 * e_plain["mean"] and e_posed["p95"] < 0.5 * e_plain["p95"]
     assert e_posed["mean"] < 0.4 and e_posed["p95"] < 1.5
 
-    # the fast preset skips the refit: it says so where the pose differs, and the refit pays there
+    # the refit pays where the pose differs: the fast preset keeps it there (refine_where="posed"),
+    # and going without it is said and costs
     import logging
     from workbench.pipeline import fast_params
     assert "skips the refit" not in caplog.text                   # the default refits
     with caplog.at_level(logging.WARNING, logger="workbench.pipeline"):
         fast = correspond(p.source, p.target, "auto", cache=False, **fast_params())
-    assert fast.first_fit is None and "skips the refit" in caplog.text
-    assert correspondence_errors(fast.new_source.V, p.truth, p.height)["mean"] > e_posed["mean"]
+    assert fast.first_fit is not None and "skips the refit" not in caplog.text
+    np.testing.assert_array_equal(fast.new_source.V, posed.new_source.V)
+    with caplog.at_level(logging.WARNING, logger="workbench.pipeline"):
+        none = correspond(p.source, p.target, "auto", cache=False, refine_passes=0)
+    assert none.first_fit is None and "skips the refit" in caplog.text
+    assert correspondence_errors(none.new_source.V, p.truth, p.height)["mean"] > e_posed["mean"]
 
 
 @pytest.mark.assets

@@ -52,15 +52,21 @@ def test_automatic_landmarks_keep_the_aligned_frames():
     assert Pipeline(cache=False, **automatic_params()).reference.params.rest_frames == "aligned"
 
 
-def test_the_fast_preset_keeps_the_aligned_frames_and_skips_the_refit_and_given_keys_win():
+def test_the_fast_preset_keeps_the_aligned_frames_and_refits_only_a_differing_pose_and_given_keys_win():
     from workbench.pipeline import Pipeline, automatic_params, fast_params
 
     fast = Pipeline(cache=False, **fast_params())
     assert fast.reference.params.rest_frames == "aligned"
-    assert fast.refinement.params.passes(True) == 0 and fast.refinement.params.passes(False) == 0
-    both = Pipeline(cache=False, **{**automatic_params(), **fast_params()})
-    assert both.refinement.params.passes(True) == 0 and both.fitting.params.mu3 == automatic_params()["mu3"]
-    assert Pipeline(cache=False, **{**fast_params(), "refine_passes": 1}).refinement.params.passes(True) == 1
+    # automatic landmarks are refitted only where the pose differs; given ones never
+    refine = fast.refinement.params
+    assert (refine.passes(True), refine.passes(True, differs=False), refine.passes(False)) == (1, 0, 0)
+    both = Pipeline(cache=False, **{**automatic_params(), **fast_params()})    # found beforehand, passed as pairs
+    refine = both.refinement.params
+    assert (refine.passes(False), refine.passes(False, differs=False)) == (1, 0)
+    assert both.fitting.params.mu3 == automatic_params()["mu3"]
+    assert Pipeline(cache=False, **{**fast_params(), "refine_where": "always"}).refinement.params.passes(
+        True, differs=False) == 1
+    assert Pipeline(cache=False, **{**fast_params(), "refine_passes": 0}).refinement.params.passes(True) == 0
 
 
 @pytest.mark.assets

@@ -89,7 +89,8 @@ def test_refined_pairs_refuse_bad_input():
         refined_landmarks(lm, src, src, src, points=-1)
     with pytest.raises(WorkbenchError, match="expected Landmarks"):
         refined_landmarks("pairs", src, src, src)
-    for bad in (dict(refine_passes=-1), dict(refine_points=1.5), dict(refine_mu3=0.0), dict(refine_passes=True)):
+    for bad in (dict(refine_passes=-1), dict(refine_points=1.5), dict(refine_mu3=0.0), dict(refine_passes=True),
+                dict(refine_where="sometimes")):
         with pytest.raises(WorkbenchError, match="RefinementParams"):
             RefinementParams(**bad)
 
@@ -99,6 +100,11 @@ def test_refinement_stage_runs_by_default_only_for_automatic_landmarks():
     assert p.passes(True) == 1 and p.passes(False) == 0
     assert RefinementParams(refine_passes=2).passes(False) == 2
     assert RefinementParams(refine_passes=0).passes(True) == 0
+    # "posed": the refits only where the target's pose differs from the source's
+    assert RefinementParams(refine_where="posed").passes(True) == 1
+    assert RefinementParams(refine_where="posed").passes(True, differs=False) == 0
+    assert RefinementParams(refine_where="posed", refine_passes=2).passes(False) == 2
+    assert RefinementParams().passes(True, differs=False) == 1
     src = _sphere(2)
     lm = _vertex_pairs(src, src, [0, 10, 20])
     res = Refinement(cache=False, refine_points=5).run(lm, src, src, src)
@@ -147,6 +153,13 @@ def test_pipeline_refits_with_refined_pairs_and_reports_both_fits():
     plain = Pipeline(cache=False).run(p.source, p.target, lm)
     assert plain.refined_landmarks is None and plain.first_fit is None
     assert "fitting (refit)" not in set(plain.timings["stage"])
+    # refine_where="posed": this target is in the source's pose, so no refit follows, and the one fit is
+    # the final one (with the landmark-shaped frames), as without refits
+    posed_only = correspond(p.source, p.target, noisy, cache=False, mu3=0.1, refine_passes=1, refine_where="posed")
+    assert not posed_only.posing.differs and posed_only.first_fit is None
+    assert "fitting (refit)" not in set(posed_only.timings["stage"]) and "reference" in set(posed_only.timings["stage"])
+    once = correspond(p.source, p.target, noisy, cache=False, mu3=0.1)
+    np.testing.assert_array_equal(posed_only.new_source.V, once.new_source.V)
 
 
 def test_docstring_examples_run():

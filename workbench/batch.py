@@ -840,8 +840,9 @@ def add_batch_parser(subparsers):
                    help="refits with landmarks re-estimated from the last fit (default: 1 with "
                         "--auto-landmarks, 0 with --landmarks-dir)")
     p.add_argument("--fast", action="store_true",
-                   help="the fast preset (workbench.pipeline.fast_params): no landmark-shaped rest frames and "
-                        "no refit, a little less accurate")
+                   help="the fast preset (workbench.pipeline.fast_params): no landmark-shaped rest frames, and "
+                        "the refit of automatic landmarks only where the target's pose differs; a little less "
+                        "accurate")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_batch)
     return p
@@ -884,6 +885,8 @@ def run_batch_args(args) -> tuple:
               **{k: v for k, v in (("method", args.skin_method), ("mode", args.orientation),
                                    ("retarget", args.retarget), ("max_influences", args.max_influences),
                                    ("refine_passes", args.refine_passes)) if v is not None}}
+    if args.refine_passes is not None:             # a given count of refits holds on every target
+        params.pop("refine_where", None)
     cache = not args.no_cache
     if args.makehuman_variants is not None:
         given = [o for o, v in (("--source", args.source), ("--skeleton", args.skeleton),

@@ -151,12 +151,14 @@ _CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment"
 
 def transfer_params(args) -> dict:
     """The keyword parameters of :func:`workbench.transfer` that ``workbench transfer``'s options set:
-    ``--fast`` adds :func:`workbench.pipeline.fast_params`, which a given ``--refine-passes`` overrides."""
+    ``--fast`` adds :func:`workbench.pipeline.fast_params`, which a given ``--refine-passes`` overrides
+    (that many refits on every target)."""
     from .pipeline import fast_params
 
     params = fast_params() if args.fast else {}
-    if args.refine_passes is not None or not args.fast:
-        params["refine_passes"] = args.refine_passes
+    params["refine_passes"] = args.refine_passes
+    if args.refine_passes is not None:
+        params.pop("refine_where", None)
     return {**params, "method": args.skin_method, "max_influences": args.max_influences, "mode": args.orientation,
             "retarget": args.retarget}
 
@@ -283,9 +285,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="refits with landmarks re-estimated from the last fit (default: 1 with "
                          "--auto-landmarks, 0 with --landmarks)")
     tr.add_argument("--fast", action="store_true",
-                    help="the fast preset (workbench.pipeline.fast_params): no landmark-shaped rest frames "
-                         "and no refit, 1.3x (given landmarks) to 2x (automatic ones) faster, a little "
-                         "less accurate")
+                    help="the fast preset (workbench.pipeline.fast_params): no landmark-shaped rest frames, "
+                         "and the refit of automatic landmarks only where the target's pose differs; on a "
+                         "target in the source's pose 1.3x (given landmarks) to 2x (automatic ones) faster, "
+                         "a little less accurate")
     tr.add_argument("--no-cache", action="store_true", help="recompute every stage")
     tr.set_defaults(func=_cmd_transfer)
 

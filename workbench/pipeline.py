@@ -13,6 +13,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -97,9 +98,10 @@ def fast_params() -> dict:
 
     Given landmarks keep the aligned source's rest frames (``rest_frames="aligned"``: no
     :mod:`workbench.stages.reference` stage, and its late entries' longer caps), and automatic
-    ones get no refit (``refine_passes=0``, :mod:`workbench.stages.refinement`). The correspondence
-    benchmark runs it as ``workbench_fast`` (2026-12-24, AMD EPYC, ``--repeats 3``; medians over
-    the nine same-pose pairs, mean / p95 % of the height):
+    ones get their refit only on a target whose pose differs from the source's
+    (``refine_where="posed"``, :mod:`workbench.stages.refinement`), where it pays the most.
+    The correspondence benchmark runs it as ``workbench_fast`` (2026-12-24, AMD EPYC,
+    ``--repeats 3``; medians over the nine same-pose pairs, mean / p95 % of the height):
 
     - true landmarks: 0.0903 / 0.249 % in 4.95 s by default, 0.0985 / 0.275 % in 3.77 s; on the
       three 13380 -> 5353 pairs 3.4-4.0 s, 2.9-3.2x faster than the faster non-rigid ICP
@@ -107,16 +109,17 @@ def fast_params() -> dict:
     - automatic landmarks: 0.171 / 0.732 % in 7.08 s, 0.187 / 0.899 % in 3.46 s (3.4-3.6x the
       faster non-rigid ICP on the 5353-vertex pairs, default 1.6-1.8x);
     - targets in another pose (a T-posed body): given landmarks keep the posed source's frames
-      either way (the same result), but automatic ones need their refit there: 0.221 -> 0.361 %.
-      Keep the default for them; ``correspond`` logs a WARNING when it skips the refit of
-      automatic landmarks on a pose that differs.
+      either way, and automatic ones get their refit as by default, so both give the default's
+      result in the default's time. Without that refit the T-posed targets' median went
+      0.221 -> 0.361 % mean.
 
-    Keys given beside it win: ``{**fast_params(), "refine_passes": 1}``.
+    Keys given beside it win: ``{**fast_params(), "refine_where": "always"}`` refits on every
+    target, ``{**fast_params(), "refine_passes": 0}`` on none.
 
     >>> sorted(fast_params().items())
-    [('refine_passes', 0), ('rest_frames', 'aligned')]
+    [('refine_where', 'posed'), ('rest_frames', 'aligned')]
     """
-    return {"rest_frames": "aligned", "refine_passes": 0}
+    return {"rest_frames": "aligned", "refine_where": "posed"}
 
 
 @dataclass(frozen=True)
@@ -303,16 +306,18 @@ class Pipeline:
             lm = _on_repaired(lm, given_source, source, source_face_map, given_target, target, target_face_map)
         rows.append(row)
         posing = self.posing_auto if automatic else self.posing
-        passes = self.refinement.params.passes(automatic)
         # landmarks that a refit will re-estimate (automatic ones, or any with refine_passes > 0) are
-        # provisional: their fit keeps the aligned source's rest frames; the last fit's may be the posed ones
+        # provisional: their fit keeps the aligned source's rest frames; the last fit's may be the posed ones.
+        # Whether a refit follows may depend on the pose (refine_where="posed"), known after the posing.
         fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing,
-                        posed_reference=not automatic and passes == 0, given=not automatic)
+                        posed_reference=lambda differs: not automatic and self.refinement.params.passes(
+                            automatic, differs=differs) == 0, given=not automatic)
+        passes = self.refinement.params.passes(automatic, differs=fit["posing"].differs)
         if automatic and passes == 0 and fit["posing"].differs:
             logger.warning(
                 "correspond: the target's pose differs from the source's and refine_passes=0 skips the refit "
-                "of the automatic landmarks (the fast preset does); on the benchmark's T-posed targets the "
-                "refit lowered the mean error from 0.36 to 0.22 % of the height (median)")
+                "of the automatic landmarks; on the benchmark's T-posed targets the refit lowered the mean "
+                "error from 0.36 to 0.22 % of the height (median)")
         first, refined = None, None
         for k in range(passes):
             first = fit["final"].new_source if first is None else first
@@ -334,7 +339,7 @@ class Pipeline:
                                     source_face_map=source_face_map, source_vertex_map=source_vertex_map)
 
     def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str,
-             posing: Posing, *, posed_reference: bool, given: bool) -> dict:
+             posing: Posing, *, posed_reference: bool | Callable[[bool], bool], given: bool) -> dict:
         """Alignment, posing, fairing, fitting and final model with these landmarks; appends the timing rows.
 
         With `posed_reference` (given landmarks that no refit follows, or refined ones; not raw
@@ -345,7 +350,8 @@ class Pipeline:
         differ the posed mesh adds only the handles' distortions. Where the aligned source would be
         the reference of `given` landmarks (or pairs refined from them) whose fit no refit follows,
         the landmark-shaped frames of :mod:`workbench.stages.reference` replace it (``rest_frames``),
-        the smooth one for the last :data:`LANDMARK_LATE_ENTRIES`.
+        the smooth one for the last :data:`LANDMARK_LATE_ENTRIES`. A callable `posed_reference` is
+        asked once the posing has said whether the pose differs.
         """
         al, row = self._timed(self.alignment, "alignment" + label, source, target, lm)
         rows.append(row)
@@ -355,6 +361,8 @@ class Pipeline:
         fa, row = self._timed(self.fairing, "fairing" + label, po.posed, target, lm)
         rows.append(row)
         check_not_collapsed(fa, po.posed, target)
+        if callable(posed_reference):
+            posed_reference = bool(posed_reference(po.differs))
         reference = fitting_reference(al.aligned, po, trusted=posed_reference,
                                       max_strain=posing.params.pose_reference_strain)
         late, rf = al.aligned, None
@@ -563,7 +571,8 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         (``fairing={...}``, ``fitting=FittingParams(...)``). A flat name that several
         stages have (``preset``, ``solver``, ``tol``, ``max_iterations``) sets all of
         them; a by-stage value wins over a flat one. ``refine_passes`` (default: 1 for
-        ``"auto"``, 0 for given landmarks), ``refine_points`` and ``refine_mu3`` set the
+        ``"auto"``, 0 for given landmarks), ``refine_where`` (``"always"``, or ``"posed"``:
+        only on a target whose pose differs), ``refine_points`` and ``refine_mu3`` set the
         refits (:mod:`workbench.stages.refinement`): each re-estimates the landmarks
         from the last fit and runs alignment, posing, fairing, fitting and final model again.
         ``pose`` (``"arap"`` or ``"none"``), ``pose_iterations``, ``pose_same_iterations``,

@@ -11,7 +11,7 @@ vertices by farthest-point sampling with their true target positions;
 
 - ``workbench``: :func:`workbench.correspond`;
 - ``workbench_fast``: the same with :func:`~workbench.pipeline.fast_params` (no
-  landmark-shaped rest frames, no refit of automatic landmarks);
+  landmark-shaped rest frames, the refit of automatic landmarks only where the pose differs);
 - ``closest``: similarity alignment + closest point on the target;
 - ``nricp_amberg`` and ``nricp_sumner``: trimesh's non-rigid ICPs, started from
   the same alignment with the same landmarks (scaled so the target is 1.75
@@ -429,7 +429,9 @@ _TARGETS_INTRO = (
 
 _FAST_INTRO = (
     "The same for `workbench_fast`, our pipeline with `fast_params()`: the aligned source's rest frames "
-    "for given landmarks (no landmark-shaped frames), no refit for automatic ones. Its speed-up is paired "
+    "for given landmarks (no landmark-shaped frames), and for automatic ones a refit only where the "
+    "target's pose differs from the source's (none on a same-pose pair; one, as by default, on a T-posed "
+    "target). Its speed-up is paired "
     "with its own seconds (`x_fast` in the CSV); automatic over true landmarks compares its own two "
     "rows.\n\n")
 

@@ -23,6 +23,11 @@ The refined pairs' targets were 0.25-0.61 % of the height off (the raw ones
 
 Given landmarks (a file, or pairs in memory) are not refined unless asked
 (``refine_passes``): true landmarks are better than any fit's images of them.
+
+``refine_where="posed"`` (the fast preset's) keeps the refits only for a target whose
+pose differs from the source's (``PosingResult.differs``): there they pay the most
+(the benchmark's T-posed targets, automatic landmarks: 0.36 -> 0.22 % mean, median),
+on a target in the source's pose the least (0.187 -> 0.171 % for twice the time).
 """
 
 from __future__ import annotations
@@ -168,6 +173,10 @@ class RefinementParams:
     refine_passes : int or None
         How many refits follow the first fit; ``None`` (default): 1 for automatic
         landmarks, 0 for given ones.
+    refine_where : {"always", "posed"}
+        ``"always"`` (default): the refits run on every target; ``"posed"``: only on a
+        target whose pose differs from the source's (``PosingResult.differs`` of the first
+        fit), none on one in the source's pose.
     refine_points : int
         Source vertices added to the refined pairs (200).
     refine_mu3 : float
@@ -175,6 +184,7 @@ class RefinementParams:
     """
 
     refine_passes: int | None = None
+    refine_where: str = "always"
     refine_points: int = 200
     refine_mu3: float = 1.0
 
@@ -185,11 +195,21 @@ class RefinementParams:
                 continue
             if isinstance(v, bool) or int(v) != v or v < 0:
                 raise WorkbenchError(f"RefinementParams.{name}: expected a non-negative integer, got {v!r}")
+        if self.refine_where not in ("always", "posed"):
+            raise WorkbenchError(f"RefinementParams.refine_where: expected 'always' or 'posed', got {self.refine_where!r}")
         if not (np.isfinite(self.refine_mu3) and self.refine_mu3 > 0):
             raise WorkbenchError(f"RefinementParams.refine_mu3: expected a positive number, got {self.refine_mu3}")
 
-    def passes(self, automatic: bool) -> int:
-        """The number of refits for automatic (``True``) or given landmarks."""
+    def passes(self, automatic: bool, *, differs: bool = True) -> int:
+        """The number of refits for automatic (``True``) or given landmarks, on a target whose
+        pose differs from the source's (``differs``, the default) or not.
+
+        >>> p = RefinementParams(refine_where="posed")
+        >>> p.passes(True), p.passes(True, differs=False), p.passes(False)
+        (1, 0, 0)
+        """
+        if self.refine_where == "posed" and not differs:
+            return 0
         if self.refine_passes is None:
             return 1 if automatic else 0
         return int(self.refine_passes)
