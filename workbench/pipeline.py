@@ -100,18 +100,18 @@ def fast_params() -> dict:
     :mod:`workbench.stages.reference` stage, and its late entries' longer caps), and automatic
     ones get their refit only on a target whose pose differs from the source's
     (``refine_where="posed"``, :mod:`workbench.stages.refinement`), where it pays the most.
-    The correspondence benchmark runs it as ``workbench_fast`` (2026-12-24, AMD EPYC,
+    The correspondence benchmark runs it as ``workbench_fast`` (2026-12-24 10:09, AMD EPYC,
     ``--repeats 3``; medians over the nine same-pose pairs, mean / p95 % of the height):
 
-    - true landmarks: 0.0903 / 0.249 % in 4.95 s by default, 0.0985 / 0.275 % in 3.77 s; on the
-      three 13380 -> 5353 pairs 3.4-4.0 s, 2.9-3.2x faster than the faster non-rigid ICP
-      (default 2.2-2.4x), every mean and p95 still under half the best peer's;
-    - automatic landmarks: 0.171 / 0.732 % in 7.08 s, 0.187 / 0.899 % in 3.46 s (3.4-3.6x the
-      faster non-rigid ICP on the 5353-vertex pairs, default 1.6-1.8x);
-    - targets in another pose (a T-posed body): given landmarks keep the posed source's frames
-      either way, and automatic ones get their refit as by default, so both give the default's
-      result in the default's time. Without that refit the T-posed targets' median went
-      0.221 -> 0.361 % mean.
+    - true landmarks: 0.0903 / 0.249 % in 3.24 s by default, 0.0985 / 0.275 % in 2.65 s; on the
+      three 13380 -> 5353 pairs 2.3 s, 3.7x faster than the faster non-rigid ICP (default
+      2.6-2.8x), every mean and p95 still under half the best peer's;
+    - automatic landmarks: 0.171 / 0.732 % in 4.90 s, 0.187 / 0.899 % in 2.49 s (3.6-3.9x the
+      faster non-rigid ICP on the 5353-vertex pairs, default 1.8-2.0x);
+    - targets in another pose (three T-posed bodies): given landmarks keep the posed source's
+      frames either way, and automatic ones get their refit as by default, so both give the
+      default's result to the digit in the default's time. Without that refit the T-posed
+      targets' median went 0.221 -> 0.361 % mean.
 
     Keys given beside it win: ``{**fast_params(), "refine_where": "always"}`` refits on every
     target, ``{**fast_params(), "refine_passes": 0}`` on none.
