@@ -345,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a BVH clip to measure the deformation over as well (default auto: CMU 01_01 from "
                           "../shared/testdata when present; none: skip)")
     trb.set_defaults(func=_cmd_transfer_benchmark)
+    from .experiments.ablation import add_ablation_parser
     from .experiments.characters import add_characters_parser
     from .experiments.figures import add_figures_parser
     from .experiments.report_index import add_all_parser
@@ -352,6 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_timing_parser(esub)
     add_figures_parser(esub)
     add_characters_parser(esub)
+    add_ablation_parser(esub)
     add_all_parser(esub)
     sol = esub.add_parser("solvers", help="factorisations, and L-BFGS against the direct solve, per size")
     sol.add_argument("--out", default="reports")

@@ -6,7 +6,7 @@ listed as "not yet generated (command)", files in ``reports/`` that no entry
 names are listed at the end, and the machine's facts close the page.
 
 :func:`cmd_all` runs the experiments in order through their Python entry
-points -- correspondence, transfer, solvers, timing, figures, characters -- and then
+points -- correspondence, ablation, transfer, solvers, timing, figures, characters -- and then
 writes the index; ``--quick`` runs each reduced (one shape, one remeshing,
 small sizes) into ``reports/quick/`` unless ``--out`` says otherwise, so it
 never overwrites the full reports.
@@ -44,6 +44,7 @@ _SOLVERS = "workbench experiments solvers"
 _TIMING = "workbench experiments timing"
 _FIGURES = "workbench experiments figures"
 _CHARACTERS = "workbench experiments characters"
+_ABLATION = "workbench experiments ablation"
 _BATCH = 'python -c "from workbench.batch import measure_batch; measure_batch(8)"'
 _DEMO = "workbench demo"
 
@@ -58,6 +59,9 @@ ENTRIES = (
           "(14 parts of MakeHuman's cmu_mb rig), per pair and landmark kind, rest and T-posed targets", _CORR),
     Entry("Correspondence", "correspondence_cumulative.png", "% of vertices below each error, per pair and method",
           _CORR),
+    Entry("Correspondence", "ablation.md", "the thesis' method as written, then our changes put back one at a "
+          "time on the same pairs and landmarks: what each departure from the thesis buys", _ABLATION),
+    Entry("Correspondence", "ablation.csv", "the same, one row per pair, landmark kind and step", _ABLATION),
     Entry("Transfer", "transfer.md", "joints, bones, skin weights and deformation over the walk against the "
           "variants' true rigs, per skin method and orientation mode", _TRANSFER),
     Entry("Transfer", "transfer.csv", "the same, one row per pair and combination", _TRANSFER),
@@ -214,12 +218,12 @@ def experiment_steps(out, *, quick: bool = False) -> list:
     """``[(name, callable or None), ...]``: the experiments of ``workbench experiments all``, in order.
 
     ``None`` marks a step whose entry point is missing (it is skipped with a note).
-    With `quick`: correspondence and transfer on the child decimated only
+    With `quick`: correspondence, ablation and transfer on the child decimated only
     (truth landmarks; our method and the closest-point baseline; the thesis'
     skin), solvers at 5000 vertices, timing at 1000 and 2000 vertices once,
     the figures at the small size.
     """
-    from . import correspondence, figures, solvers
+    from . import ablation, correspondence, figures, solvers
     from . import transfer as transfer_bench
 
     out = Path(out)
@@ -228,6 +232,9 @@ def experiment_steps(out, *, quick: bool = False) -> list:
             ("correspondence", lambda: correspondence.run_benchmark(
                 out=out, methods=("workbench", "closest"), landmark_modes=("truth",), shapes=("child",),
                 remeshes=("decimate",), poses=(), progress=False)),
+            ("ablation", lambda: ablation.run_ablation(
+                out=out, landmark_modes=("truth",), shapes=("child",), remeshes=("decimate",), poses=(),
+                progress=False)),
             ("transfer", lambda: transfer_bench.run_benchmark(
                 out=out, shapes=("child",), remeshes=("decimate",), correspondences=("ours",),
                 skin_methods=("thesis",), orientations=("fit",), progress=False, mocap=None)),
@@ -235,6 +242,7 @@ def experiment_steps(out, *, quick: bool = False) -> list:
         ]
     else:
         steps = [("correspondence", lambda: correspondence.run_benchmark(out=out)),
+                 ("ablation", lambda: ablation.run_ablation(out=out)),
                  ("transfer", lambda: transfer_bench.run_benchmark(out=out)),
                  ("solvers", lambda: solvers.run_benchmark(out=out))]
     steps.append(("timing", _timing_step(out, quick)))
@@ -305,8 +313,8 @@ def run_all(out=None, *, quick: bool = False, keep_going: bool = True) -> list:
 
 def add_all_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``all`` to the ``workbench experiments`` subparsers (``set_defaults(func=cmd_all)``)."""
-    p = subparsers.add_parser("all", help="every experiment in order (correspondence, transfer, solvers, timing, "
-                                          "figures), then reports/index.md")
+    p = subparsers.add_parser("all", help="every experiment in order (correspondence, ablation, transfer, solvers, "
+                                          "timing, figures, characters), then reports/index.md")
     p.add_argument("--out", default=None, help="report folder (default: reports; with --quick: reports/quick)")
     p.add_argument("--quick", action="store_true", help="a reduced run: one shape, one remeshing, small sizes "
                                                         "(minutes, not hours)")
