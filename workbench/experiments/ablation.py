@@ -63,7 +63,7 @@ class Step:
     Attributes
     ----------
     name : str
-        Short name (a column of the tables).
+        Short name (a row of the tables).
     change : str
         What this step puts back, against the step before it.
     restores : tuple of (stage, key)
