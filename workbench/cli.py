@@ -315,17 +315,12 @@ def build_parser() -> argparse.ArgumentParser:
     exp = sub.add_parser("experiments", help="benchmarks that write tables and plots into reports/")
     esub = exp.add_subparsers(dest="experiment", required=True)
     from .experiments.correspondence import METHODS
+    from .experiments.datasets import add_pair_arguments
     corr = esub.add_parser("correspondence", help="our correspondence and its peers against ground truth")
     corr.add_argument("--out", default="reports")
     corr.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     corr.add_argument("--landmarks", nargs="+", default=["truth", "auto"], choices=["truth", "auto"])
-    corr.add_argument("--shapes", nargs="+", default=None, help="target shapes (default: the benchmark's three)")
-    corr.add_argument("--remesh", nargs="+", default=["decimate", "topology", "resample"],
-                      choices=["decimate", "topology", "resample", "none"])
-    corr.add_argument("--poses", nargs="*", default=["tpose"], choices=["tpose"],
-                      help="also targets in these poses (default: tpose; none with a bare --poses)")
-    corr.add_argument("--n-landmarks", type=int, default=60)
-    corr.add_argument("--seed", type=int, default=0)
+    add_pair_arguments(corr)
     corr.add_argument("--repeats", type=int, default=1,
                       help="time every method this many times per pair, interleaved; seconds are medians (default 1)")
     corr.set_defaults(func=_cmd_experiments)

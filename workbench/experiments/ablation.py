@@ -36,7 +36,7 @@ import pandas as pd
 from .._files import atomic_write
 from ..errors import WorkbenchError
 from ..metrics import correspondence_errors, flipped_triangles
-from .datasets import correspondence_pair, correspondence_pairs
+from .datasets import add_pair_arguments, correspondence_pair, correspondence_pairs
 from .timing import machine_line
 
 __all__ = ["Step", "STEPS", "THESIS", "step_params", "run_pair", "summarize", "run_ablation", "add_ablation_parser",
@@ -325,13 +325,7 @@ def add_ablation_parser(subparsers) -> argparse.ArgumentParser:
                                                "against ground truth")
     p.add_argument("--out", default="reports", help="report folder (default: reports)")
     p.add_argument("--landmarks", nargs="+", default=list(LANDMARK_KINDS), choices=list(LANDMARK_KINDS))
-    p.add_argument("--shapes", nargs="+", default=None, help="target shapes (default: the benchmark's three)")
-    p.add_argument("--remesh", nargs="+", default=["decimate", "topology", "resample"],
-                   choices=["decimate", "topology", "resample", "none"])
-    p.add_argument("--poses", nargs="*", default=["tpose"], choices=["tpose"],
-                   help="also the decimated targets in these poses (default: tpose; none with a bare --poses)")
-    p.add_argument("--n-landmarks", type=int, default=60)
-    p.add_argument("--seed", type=int, default=0)
+    add_pair_arguments(p)
     p.set_defaults(func=cmd_ablation)
     return p
 

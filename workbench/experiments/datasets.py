@@ -27,7 +27,7 @@ from ..errors import WorkbenchError
 from ..model import Mesh
 
 __all__ = ["CorrespondencePair", "TARGET_SHAPES", "POSES", "correspondence_pair", "correspondence_pairs",
-           "decimate", "carry_topology", "resample_topology", "posed_variant"]
+           "decimate", "carry_topology", "resample_topology", "posed_variant", "add_pair_arguments"]
 
 #: the benchmark's target shapes (MakeHuman macro parameters)
 TARGET_SHAPES = {
@@ -300,3 +300,28 @@ def correspondence_pairs(*, shapes=tuple(TARGET_SHAPES), remeshes=("decimate", "
     return [correspondence_pair(s, remesh=r, fraction=fraction, topology=topology,
                                 seed=seeds[s, "topology" if r == "resample" else r])
             for s in shapes for r in remeshes]
+
+
+def add_pair_arguments(parser) -> None:
+    """Add the options that choose :func:`correspondence_pairs` and their landmarks to an argparse parser.
+
+    ``--shapes`` (default: :data:`TARGET_SHAPES`), ``--remesh`` (decimate, topology, resample),
+    ``--poses`` (the decimated targets also in these poses; ``tpose`` by default, none with a
+    bare ``--poses``), ``--n-landmarks`` (60) and ``--seed`` (0), as the correspondence benchmark
+    and the ablation take them.
+
+    Examples
+    --------
+    >>> import argparse
+    >>> p = argparse.ArgumentParser(); add_pair_arguments(p)
+    >>> a = p.parse_args(["--shapes", "child", "--poses"])
+    >>> a.shapes, a.remesh, a.poses, a.n_landmarks
+    (['child'], ['decimate', 'topology', 'resample'], [], 60)
+    """
+    parser.add_argument("--shapes", nargs="+", default=None, help="target shapes (default: the benchmark's three)")
+    parser.add_argument("--remesh", nargs="+", default=["decimate", "topology", "resample"],
+                        choices=["decimate", "topology", "resample", "none"])
+    parser.add_argument("--poses", nargs="*", default=["tpose"], choices=["tpose"],
+                        help="also the decimated targets in these poses (default: tpose; none with a bare --poses)")
+    parser.add_argument("--n-landmarks", type=int, default=60)
+    parser.add_argument("--seed", type=int, default=0)
