@@ -65,6 +65,7 @@ def test_the_parser_takes_the_benchmarks_options():
 
 @pytest.mark.assets
 def test_one_pair_ends_at_the_default_and_the_thesis_as_written_is_far_worse(tmp_path):
+    from workbench.experiments.correspondence import benchmark_landmarks
     from workbench.experiments.datasets import correspondence_pairs
     from workbench.metrics import correspondence_errors
     from workbench.pipeline import correspond
@@ -77,7 +78,7 @@ def test_one_pair_ends_at_the_default_and_the_thesis_as_written_is_far_worse(tmp
     assert (csv.pair == "child/decimate-0.4").all() and (csv.seconds > 0).all()
     # the last row is the default: the same error as correspond() with nothing given
     pair = correspondence_pairs(shapes=("child",), remeshes=("decimate",))[0]
-    lm = ablation._landmarks(pair, "truth", n_landmarks=60, held_every=6, seed=0)
+    lm = benchmark_landmarks(pair, "truth")[0]
     default = correspondence_errors(correspond(pair.source, pair.target, lm, cache=False).new_source.V,
                                     pair.truth, pair.height)
     last = csv.iloc[-1]

@@ -36,7 +36,7 @@ import pandas as pd
 from .._files import atomic_write
 from ..errors import WorkbenchError
 from ..metrics import correspondence_errors, flipped_triangles
-from .datasets import add_pair_arguments, correspondence_pair, correspondence_pairs
+from .datasets import add_pair_arguments, check_poses, correspondence_pairs, posed_pairs
 from .timing import machine_line
 
 __all__ = ["Step", "STEPS", "THESIS", "step_params", "run_pair", "summarize", "run_ablation", "add_ablation_parser",
@@ -143,24 +143,13 @@ def step_params(k: int, landmarks: str) -> dict:
     return {**(automatic_params() if landmarks == "auto" else {}), **params}
 
 
-def _landmarks(pair, kind: str, *, n_landmarks: int, held_every: int, seed: int):
-    from .correspondence import _split, truth_landmarks
-
-    n_total = int(round(n_landmarks * held_every / (held_every - 1)))
-    if kind == "truth":
-        lm_all, _ = truth_landmarks(pair, n_total, seed=seed)
-    else:
-        from ..stages.landmarks import auto_landmarks
-        lm_all = auto_landmarks(pair.source, pair.target, n=n_total, seed=seed)
-    return _split(lm_all, held_every)[0]
-
-
 def run_pair(pair, kind: str, *, pose: str = "rest", n_landmarks: int = 60, held_every: int = 6,
              seed: int = 0) -> list[dict]:
     """Every step of :data:`STEPS` that changes anything for `kind` on one pair: one row each."""
     from ..pipeline import correspond
+    from .correspondence import benchmark_landmarks
 
-    lm = _landmarks(pair, kind, n_landmarks=n_landmarks, held_every=held_every, seed=seed)
+    lm = benchmark_landmarks(pair, kind, n_landmarks=n_landmarks, held_every=held_every, seed=seed)[0]
     rows = []
     for k, step in enumerate(STEPS):
         if kind not in step.kinds:
@@ -288,19 +277,13 @@ def run_ablation(*, out: str | Path = "reports", landmark_modes=LANDMARK_KINDS, 
     """
     from tqdm import tqdm
 
-    from .datasets import POSES
-
     modes = tuple(landmark_modes)
     if not modes or any(m not in LANDMARK_KINDS for m in modes):
         raise WorkbenchError(f"ablation: landmark kinds must be among {LANDMARK_KINDS}, got {modes!r}")
-    for pose in poses:
-        if pose not in POSES or pose == "rest":
-            raise WorkbenchError(f"ablation: poses must be among {POSES[1:]}, got {pose!r}")
+    check_poses(poses, who="ablation")
     kw = {} if shapes is None else {"shapes": tuple(shapes)}
-    pairs = [(p, "rest") for p in correspondence_pairs(remeshes=tuple(remeshes), seed=seed, **kw)]
-    decimated = [p for p, _ in pairs if "/decimate" in p.name]
-    pairs += [(correspondence_pair(p.name.split("/")[0], remesh="decimate", seed=seed + k, pose=pose), pose)
-              for pose in poses for k, p in enumerate(decimated)]
+    rest = correspondence_pairs(remeshes=tuple(remeshes), seed=seed, **kw)
+    pairs = [(p, "rest") for p in rest] + posed_pairs(rest, poses, seed=seed)
     if not pairs:
         raise WorkbenchError("ablation: no pairs (no shapes or remeshings given)")
     started, t0 = time.strftime("%Y-%m-%d %H:%M:%S"), time.perf_counter()

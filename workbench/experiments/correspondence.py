@@ -59,7 +59,7 @@ from .datasets import CorrespondencePair, correspondence_pairs
 from .memory import PeakMemory
 from .timing import machine_line
 
-__all__ = ["truth_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark",
+__all__ = ["truth_landmarks", "benchmark_landmarks", "peer_correspondence", "source_parts", "level_departure", "run_pair", "run_benchmark",
            "target_check", "METHODS", "POSED_METHODS", "PAIRED", "REGIONS", "PEERS"]
 
 METHODS = ("workbench", "workbench_fast", "closest", "nricp_amberg", "nricp_sumner")
@@ -169,6 +169,25 @@ def _split(lm: Landmarks, every: int) -> tuple[Landmarks, Landmarks]:
     return lm.take(keep), lm.take(held)
 
 
+def benchmark_landmarks(pair: CorrespondencePair, landmarks: str, *, n_landmarks: int = 60, held_every: int = 6,
+                        seed: int = 0) -> tuple[Landmarks, Landmarks, float]:
+    """The benchmark's landmarks of one pair: ``(fitted, held_out, seconds to find them)``.
+
+    ``n_landmarks * held_every / (held_every - 1)`` pairs are made (72 for 60 and 6), true
+    (:func:`truth_landmarks`) or automatic (:func:`~workbench.stages.landmarks.auto_landmarks`),
+    and every `held_every`-th is held out of the fit.
+    """
+    n_total = int(round(n_landmarks * held_every / (held_every - 1)))
+    t0 = time.perf_counter()
+    if landmarks == "truth":
+        lm_all, _ = truth_landmarks(pair, n_total, seed=seed)
+    else:
+        from ..stages.landmarks import auto_landmarks
+        lm_all = auto_landmarks(pair.source, pair.target, n=n_total, seed=seed)
+    seconds = time.perf_counter() - t0
+    return (*_split(lm_all, held_every), seconds)
+
+
 def peer_correspondence(method: str, target: Mesh, height: float, lm: Landmarks, aligned: Mesh) -> np.ndarray:
     """A peer's new source positions ``(n, 3)`` on `target`, started from the `aligned` source.
 
@@ -241,15 +260,8 @@ def run_pair(pair: CorrespondencePair, landmarks: str, methods=METHODS, *, n_lan
     from ..stages.alignment import Alignment
 
     repeats = _check_repeats(repeats)
-    n_total = int(round(n_landmarks * held_every / (held_every - 1)))
-    t0 = time.perf_counter()
-    if landmarks == "truth":
-        lm_all, _ = truth_landmarks(pair, n_total, seed=seed)
-    else:
-        from ..stages.landmarks import auto_landmarks
-        lm_all = auto_landmarks(pair.source, pair.target, n=n_total, seed=seed)
-    t_landmarks = time.perf_counter() - t0
-    lm, held = _split(lm_all, held_every)
+    lm, held, t_landmarks = benchmark_landmarks(pair, landmarks, n_landmarks=n_landmarks, held_every=held_every,
+                                                seed=seed)
     held_f = np.array([p.face for p in held.source])
     held_b = np.array([p.barycentric for p in held.source])
 
@@ -488,17 +500,14 @@ def run_benchmark(*, out: str | Path = "reports", methods=METHODS, landmark_mode
     """
     from tqdm import tqdm
 
-    from .datasets import POSES, correspondence_pair
+    from .datasets import check_poses, posed_pairs as posed_targets
     from .tables import markdown_table
 
-    for pose in poses:
-        if pose not in POSES or pose == "rest":
-            raise WorkbenchError(f"correspondence benchmark: poses must be among {POSES[1:]}, got {pose!r}")
+    check_poses(poses, who="correspondence benchmark")
     repeats = _check_repeats(repeats)
     kw = {} if shapes is None else {"shapes": shapes}
     pairs = correspondence_pairs(remeshes=remeshes, seed=seed, **kw)
-    posed_pairs = [correspondence_pair(p.name.split("/")[0], remesh="decimate", seed=seed + k, pose=pose)
-                   for pose in poses for k, p in enumerate(q for q in pairs if "/decimate" in q.name)]
+    posed_pairs = [p for p, _ in posed_targets(pairs, poses, seed=seed)]
     rows, posed_rows, part_rows, curves = [], [], [], {}
     started, t_start, load_start = time.strftime("%Y-%m-%d %H:%M:%S"), time.perf_counter(), os.getloadavg()
     jobs = [(p, m, methods, rows) for p in pairs for m in landmark_modes]

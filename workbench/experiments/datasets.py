@@ -27,7 +27,8 @@ from ..errors import WorkbenchError
 from ..model import Mesh
 
 __all__ = ["CorrespondencePair", "TARGET_SHAPES", "POSES", "correspondence_pair", "correspondence_pairs",
-           "decimate", "carry_topology", "resample_topology", "posed_variant", "add_pair_arguments"]
+           "decimate", "carry_topology", "resample_topology", "posed_variant", "check_poses", "posed_pairs",
+           "add_pair_arguments"]
 
 #: the benchmark's target shapes (MakeHuman macro parameters)
 TARGET_SHAPES = {
@@ -300,6 +301,24 @@ def correspondence_pairs(*, shapes=tuple(TARGET_SHAPES), remeshes=("decimate", "
     return [correspondence_pair(s, remesh=r, fraction=fraction, topology=topology,
                                 seed=seeds[s, "topology" if r == "resample" else r])
             for s in shapes for r in remeshes]
+
+
+def check_poses(poses, *, who: str) -> None:
+    """Raise a WorkbenchError (prefixed with `who`) unless every pose is one of :data:`POSES` other than ``rest``."""
+    for pose in poses:
+        if pose not in POSES or pose == "rest":
+            raise WorkbenchError(f"{who}: poses must be among {POSES[1:]}, got {pose!r}")
+
+
+def posed_pairs(pairs, poses, *, seed: int = 0) -> list[tuple[CorrespondencePair, str]]:
+    """``[(pair, pose), ...]``: the shape of every decimated pair of `pairs`, decimated again in each pose.
+
+    The ``k``-th decimated pair's shape gets ``seed + k`` (its move), as the correspondence
+    benchmark's T-posed table has it; `poses` as :func:`check_poses` accepts them.
+    """
+    decimated = [p for p in pairs if "/decimate" in p.name]
+    return [(correspondence_pair(p.name.split("/")[0], remesh="decimate", seed=seed + k, pose=pose), pose)
+            for pose in poses for k, p in enumerate(decimated)]
 
 
 def add_pair_arguments(parser) -> None:
