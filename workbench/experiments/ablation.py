@@ -243,7 +243,7 @@ def _markdown(df: pd.DataFrame, summary: pd.DataFrame, *, started: str, elapsed:
             "pairs its mean error fell / rose against the step before (the others: the same to the bit).\n\n")
     for (pose, kind), g in summary.groupby(["pose", "landmarks"], sort=False):
         where = "targets in the source's pose" if pose == "rest" else f"targets in a {pose.replace('tpose', 'T-pose')}"
-        text += f"### {'True' if kind == 'truth' else 'Automatic'} landmarks, {where}\n\n"
+        text += f"### {_KIND_WORDS[kind].capitalize()} landmarks, {where}\n\n"
         text += markdown_table(g, ["step", "pairs", "mean_%", "p95_%", "max_%", "flipped", "seconds",
                                    "mean_change", "fell_on", "rose_on"]) + "\n"
     text += "## Every run\n\n" + markdown_table(df, ["pair", "pose", "landmarks", "step", "target_vertices", "seconds",
