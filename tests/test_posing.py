@@ -138,7 +138,12 @@ def test_estimated_landmarks_pose_only_a_clearly_different_pose():
 
     pipe = Pipeline(cache=False)
     assert pipe.posing.params.pose_threshold == 0 and pipe.posing_auto.params.pose_threshold == AUTO_POSE_THRESHOLD
-    assert Pipeline(cache=False, pose_iterations=5).posing_auto.params.pose_threshold == 0     # given: as given
+    # each automatic value gives way only to its own key
+    given = Pipeline(cache=False, pose_iterations=5).posing_auto.params
+    assert given.pose_threshold == AUTO_POSE_THRESHOLD and given.pose_iterations == 5
+    assert Pipeline(cache=False, pose_threshold=0.0).posing_auto.params.pose_threshold == 0
+    other = Pipeline(cache=False, pose_coarse=2000).posing_auto.params
+    assert other.pose_coarse == 2000 and other.pose_threshold == AUTO_POSE_THRESHOLD
     for pose, applied in (("rest", False), ("tpose", True)):
         p = correspondence_pair("tall_heavy_man", remesh="decimate", fraction=0.25, seed=2, pose=pose)
         lm = auto_landmarks(p.source, p.target, n=60)
@@ -216,6 +221,7 @@ def test_automatic_landmarks_keep_the_fine_posing_steps():
     assert pipe.posing.params.pose_iterations == 0 and pipe.posing_auto.params.pose_iterations == AUTO_POSE_ITERATIONS
     assert Pipeline(cache=False, **automatic_params()).posing.params.pose_iterations == AUTO_POSE_ITERATIONS
     assert Pipeline(cache=False, pose_iterations=3).posing_auto.params.pose_iterations == 3      # given: as given
+    assert Pipeline(cache=False, pose_coarse=2000).posing_auto.params.pose_iterations == AUTO_POSE_ITERATIONS
 
 
 def test_a_pose_that_does_not_differ_skips_the_coarse_level():

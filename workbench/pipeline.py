@@ -51,7 +51,7 @@ AUTO_LANDMARK_MU3 = 0.1
 #: rose on 17; in both fits, the woman's other topology went 0.196 -> 0.218 %.
 AUTO_SYMMETRIC = 2.0
 
-#: The posing's threshold for automatic landmarks (when no posing parameter is given): each
+#: The posing's threshold for automatic landmarks (unless `pose_threshold` is given): each
 #: fit poses the source only when an aligned landmark is farther from its target than this
 #: fraction of the target's bounding-box diagonal. On the benchmark's same-pose pairs the largest
 #: residual is 2.3-3.9 % of the diagonal, on T-posed targets 11-17 %; below it, posing by
@@ -241,10 +241,12 @@ class Pipeline:
         self.landmark_stage = AutoLandmarks(AutoLandmarksParams(**routed["landmarks"]), cache=cache)
         self.alignment = Alignment(AlignmentParams(**routed["alignment"]), cache=cache)
         self.posing = Posing(PosingParams(**routed["posing"]), cache=cache)
-        # estimated landmarks pose the fits' start only where the pose clearly differs, with the fine steps
-        self.posing_auto = self.posing if routed["posing"] else Posing(
-            dataclasses.replace(self.posing.params, pose_threshold=AUTO_POSE_THRESHOLD,
-                                pose_iterations=AUTO_POSE_ITERATIONS), cache=cache)
+        # estimated landmarks pose the fits' start only where the pose clearly differs, with the fine steps,
+        # unless these are given (each on its own, as the fit's mu3 and symmetric below)
+        auto_pose = {k: v for k, v in (("pose_threshold", AUTO_POSE_THRESHOLD),
+                                       ("pose_iterations", AUTO_POSE_ITERATIONS)) if k not in routed["posing"]}
+        self.posing_auto = Posing(dataclasses.replace(self.posing.params, **auto_pose), cache=cache) if auto_pose \
+            else self.posing
         self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
         self.reference = Reference(ReferenceParams(**routed["reference"]), cache=cache)
         self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
@@ -580,7 +582,8 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         (:mod:`workbench.stages.posing`); for ``"auto"`` it poses only when an aligned
         landmark is farther than ``AUTO_POSE_THRESHOLD`` of the target's diagonal from its
         target, and finishes the coarse level with ``AUTO_POSE_ITERATIONS`` steps on the
-        source (given landmarks keep the carried coarse pose). The coarse level runs only
+        source (given landmarks keep the carried coarse pose), unless ``pose_threshold`` or
+        ``pose_iterations`` is given (each on its own). The coarse level runs only
         where a landmark is farther than ``pose_differs`` (the same 6 %). Where the pose
         differs and the posed source is nearly isometric to the aligned one, given and
         refined landmarks' fits keep the posed source's rest frames (:func:`fitting_reference`).
