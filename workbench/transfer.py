@@ -197,7 +197,8 @@ class TransferPipeline:
         -------
         dict
             ``skeleton``, ``skin``, ``motion``, ``character``, ``joints``, ``orientation``,
-            ``skin_transfer``, ``root_scale`` and ``rows`` (the timing rows).
+            ``skin_transfer``, ``root_scale``, ``root_turn`` ((3, 3), the turn of the root's translation,
+            see `frame_rotation`; None without a motion), ``retarget`` (the mode) and ``rows`` (the timing rows).
         """
         if new_source.n_vertices != source.mesh.n_vertices:
             raise WorkbenchError(f"transfer: the new source has {new_source.n_vertices} vertices, "

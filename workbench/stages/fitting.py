@@ -213,8 +213,8 @@ class FittingResult:
     ----------
     fitted : Mesh
         Source topology, lying on (near) B_t, in the input frame.
-    distance : (iterations,) float64
-        Mean distance to B_t after each outer iteration (input units).
+    distance : (iterations + 1,) float64
+        Mean distance to B_t before the first solve and after each outer iteration (input units).
     energy : (iterations,) float64
         E_fit after each solve (normalised frame).
     iterations : int
@@ -320,7 +320,8 @@ class Fitting(Stage):
 
     ``Fitting(**params).run(faired_source, faired_target, landmarks, reference, late_reference)``
     -> :class:`FittingResult`; `reference` (optional, the aligned source) gives the rest frames
-    (the Laplacian and the areas), `late_reference` (optional) those of the last
+    (of the deformation gradients' smoothness, or the Laplacian and the areas with
+    ``regularizer="laplacian"``), `late_reference` (optional) those of the last
     ``late_entries`` schedule entries.
     """
 
