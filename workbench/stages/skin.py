@@ -715,7 +715,8 @@ class SkinTransferParams:
         See the module docstring.
     filtering : bool
         Algorithm 5.1 on the blend (``"thesis"`` and ``"inpainting"``;
-        ``"closest"`` is the unfiltered baseline whatever this says).
+        ``"closest"`` is the unfiltered baseline whatever this says). On by default for both;
+        ``method="inpainting", filtering=False`` is the inpainting paper's own form.
     max_influences : int
         Joints per vertex kept (>= 1).
     preset : {"elastiface", "thesis"}
