@@ -232,6 +232,15 @@ def _route(params: dict, table: dict | None = None, *, who: str = "correspond") 
     return out
 
 
+def _unless_given(given: dict, **defaults) -> dict:
+    """The `defaults` whose keys are not in `given` (a stage's parameters as the caller gave them).
+
+    >>> _unless_given({"mu3": 5.0}, mu3=0.1, symmetric=2.0)
+    {'symmetric': 2.0}
+    """
+    return {k: v for k, v in defaults.items() if k not in given}
+
+
 class Pipeline:
     """The stages in order, each with its parameters; ``run`` returns a :class:`CorrespondenceResult`."""
 
@@ -243,8 +252,8 @@ class Pipeline:
         self.posing = Posing(PosingParams(**routed["posing"]), cache=cache)
         # estimated landmarks pose the fits' start only where the pose clearly differs, with the fine steps,
         # unless these are given (each on its own, as the fit's mu3 and symmetric below)
-        auto_pose = {k: v for k, v in (("pose_threshold", AUTO_POSE_THRESHOLD),
-                                       ("pose_iterations", AUTO_POSE_ITERATIONS)) if k not in routed["posing"]}
+        auto_pose = _unless_given(routed["posing"], pose_threshold=AUTO_POSE_THRESHOLD,
+                                  pose_iterations=AUTO_POSE_ITERATIONS)
         self.posing_auto = Posing(dataclasses.replace(self.posing.params, **auto_pose), cache=cache) if auto_pose \
             else self.posing
         self.fairing = Fairing(FairingParams(**routed["fairing"]), cache=cache)
@@ -252,11 +261,10 @@ class Pipeline:
         self.fitting = Fitting(FittingParams(**routed["fitting"]), cache=cache)
         # the smooth landmark-shaped rest frames serve the last LANDMARK_LATE_ENTRIES, capped at
         # LANDMARK_LATE_ITERATIONS outer iterations each, where these are not given
-        self._late = {k: v for k, v in (("late_entries", LANDMARK_LATE_ENTRIES),
-                                        ("late_iterations", LANDMARK_LATE_ITERATIONS)) if k not in routed["fitting"]}
+        self._late = _unless_given(routed["fitting"], late_entries=LANDMARK_LATE_ENTRIES,
+                                   late_iterations=LANDMARK_LATE_ITERATIONS)
         # automatic landmarks are estimates: the fit trusts them less, and pulls back less, unless told otherwise
-        auto = {k: v for k, v in (("mu3", AUTO_LANDMARK_MU3), ("symmetric", AUTO_SYMMETRIC))
-                if k not in routed["fitting"]}
+        auto = _unless_given(routed["fitting"], mu3=AUTO_LANDMARK_MU3, symmetric=AUTO_SYMMETRIC)
         self.fitting_auto = Fitting(dataclasses.replace(self.fitting.params, **auto), cache=cache) if auto \
             else self.fitting
         self.final = FinalModel(FinalModelParams(**routed["final"]), cache=cache)
