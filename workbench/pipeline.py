@@ -574,7 +574,7 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         Any topologies.
     landmarks : path, Landmarks or "auto"
         A landmark JSON file, pairs in memory, or ``"auto"`` to find them.
-    cache : bool or path
+    cache : bool or path, keyword-only
         Cache stage results on disk (default location, or this folder); False to recompute.
     **params
         Stage parameters, flat (``lambda1=0.2, mu1=10, form="thesis"``) or by stage

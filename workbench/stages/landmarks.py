@@ -262,7 +262,7 @@ def parse_landmarks(obj, source_mesh: Mesh, target_mesh: Mesh, *, path=None) -> 
         ``{"pairs": [...], "meta": {...}}`` (``meta`` optional, any JSON object).
     source_mesh, target_mesh : Mesh
         The meshes the points lie on; indices are checked against them.
-    path : str or PathLike, optional
+    path : str or PathLike, optional, keyword-only
         Named in error messages.
 
     Returns
@@ -391,7 +391,7 @@ def format_landmarks(landmarks: Landmarks, *, meta: dict | None = None) -> str:
     Parameters
     ----------
     landmarks : Landmarks
-    meta : dict, optional
+    meta : dict, optional, keyword-only
         Any JSON-serialisable object; if given the file is
         ``{"pairs": [...], "meta": meta}``, else a plain list of pairs.
 
@@ -429,7 +429,7 @@ def save_landmarks(path, landmarks: Landmarks, *, meta: dict | None = None) -> P
     ----------
     path : str or PathLike
     landmarks : Landmarks
-    meta : dict, optional
+    meta : dict, optional, keyword-only
         Stored under ``"meta"`` (e.g. how the pairs were made).
 
     Returns
@@ -468,7 +468,7 @@ def validate_landmarks(landmarks: Landmarks, source_mesh: Mesh, target_mesh: Mes
     ----------
     landmarks : Landmarks
     source_mesh, target_mesh : Mesh
-    path : str or PathLike, optional
+    path : str or PathLike, optional, keyword-only
         The file the landmarks came from, named in messages.
 
     Raises
@@ -1167,9 +1167,9 @@ def auto_landmarks_detailed(source_mesh: Mesh, target_mesh: Mesh, *, n: int = 60
     Parameters
     ----------
     source_mesh, target_mesh : Mesh
-    n : int
+    n : int, keyword-only
         Number of pairs (>= 3).
-    seed : int
+    seed : int, keyword-only
         >= 0, for ``numpy.random.default_rng``.
 
     Returns
@@ -1253,10 +1253,10 @@ def auto_landmarks(source_mesh: Mesh, target_mesh: Mesh, *, n: int = 60, seed: i
     ----------
     source_mesh, target_mesh : Mesh
         Triangle meshes; only each one's largest component is used.
-    n : int
+    n : int, keyword-only
         Number of pairs (>= 3; the thesis uses >= 50). The first six are
         head top, left / right hand tip, left / right foot tip, crotch.
-    seed : int
+    seed : int, keyword-only
         Shifts the levels and angles of the candidates
         (``numpy.random.default_rng(seed)``); the same seed gives the same
         pairs.
@@ -1302,7 +1302,7 @@ def resolve_landmarks(landmarks, source_mesh: Mesh, target_mesh: Mesh, *, n: int
         (checked by :func:`validate_landmarks`), or ``"auto"``
         (:func:`auto_landmarks` with `n` and `seed`).
     source_mesh, target_mesh : Mesh
-    n, seed : int
+    n, seed : int, keyword-only
         For ``"auto"`` only.
 
     Returns
@@ -1364,7 +1364,7 @@ def true_target_positions(landmarks: Landmarks, truth_mesh: Mesh, *,
         The source's topology (same faces) in the target's shape, e.g. a
         MakeHuman shape variant of the source, or the source itself when the
         target is a remeshing of the same shape.
-    target_mesh : Mesh, optional
+    target_mesh : Mesh, optional, keyword-only
         If given (a target of another topology with the shape of
         `truth_mesh`), the points are moved to their closest points on it
         (:func:`workbench.geometry.closest.closest_points`).
@@ -1398,7 +1398,7 @@ def landmark_errors(landmarks: Landmarks, source_mesh: Mesh, target_mesh: Mesh,
     true_target_positions : (K, 3) array_like of float
         The true position on the target of each pair's source point (see
         :func:`true_target_positions`).
-    height : float, optional
+    height : float, optional, keyword-only
         Body height for the percentages; by default the target's extent
         along Y (the package's up axis, DESIGN.md).
 

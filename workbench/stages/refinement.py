@@ -56,7 +56,7 @@ def spread_vertices(V: np.ndarray, k: int, *, start: np.ndarray | None = None) -
     V : (n, 3) float64
     k : int
         How many vertices (at most ``n``).
-    start : (s, 3) float64, optional
+    start : (s, 3) float64, optional, keyword-only
         Points already chosen: the first vertex is the one farthest from them
         (without `start`, the one farthest from the centroid). Deterministic.
 

@@ -378,7 +378,7 @@ def transfer_matrix(new_source: Mesh, target: Mesh, *, filtering: bool = True, p
     preset : {"elastiface", "thesis"}, keyword-only
         The vertex areas (:func:`workbench.geometry.operators.vertex_areas`):
         mixed Voronoi, or a third of the incident triangles.
-    closest : ClosestPoints, optional
+    closest : ClosestPoints, optional, keyword-only
         The target vertices' closest points on the new source, if already known.
 
     Returns
@@ -514,7 +514,7 @@ def match_vertices(new_source: Mesh, target: Mesh, *, distance_threshold: float 
         inner side faces the body. Off by default: our meshes are consistently
         oriented, and a flipped match usually means the closest point is on the
         wrong side of a thin part.
-    closest : ClosestPoints, optional
+    closest : ClosestPoints, optional, keyword-only
 
     Returns
     -------
@@ -670,7 +670,7 @@ def inpainting_weights(new_source: Mesh, source_weights, target: Mesh, *, distan
         Filter the blend (default False, as in the paper).
     preset : {"elastiface", "thesis"}, keyword-only
         Operators of the inpainting (and areas of the filtering).
-    closest : ClosestPoints, optional
+    closest : ClosestPoints, optional, keyword-only
 
     Returns
     -------
