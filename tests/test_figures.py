@@ -158,7 +158,7 @@ def test_run_all_runs_the_steps_in_order_keeps_going_and_writes_the_index(tmp_pa
                 raise RuntimeError("broken")
         return run
     steps = [("correspondence", step("correspondence")), ("transfer", step("transfer", fail=True)),
-             ("solvers", step("solvers")), ("timing", None), ("figures", step("figures"))]
+             ("solvers", step("solvers")), ("timing", None), ("figures", step("figures")), ("characters", None)]
     monkeypatch.setattr(report_index, "experiment_steps", lambda out, quick=False: steps)
     parser = argparse.ArgumentParser()
     report_index.add_all_parser(parser.add_subparsers(dest="experiment"))
@@ -169,6 +169,8 @@ def test_run_all_runs_the_steps_in_order_keeps_going_and_writes_the_index(tmp_pa
     text = (tmp_path / "index.md").read_text()
     assert "| transfer | failed: RuntimeError: broken |" in text and "| timing | skipped" in text
     assert "| figures | ok |" in text
+    assert "| timing | skipped: no entry point" in text
+    assert "| characters | skipped: none of the third-party characters' files is on this machine" in text
 
 
 def test_experiment_steps_are_in_the_issue_order(tmp_path):

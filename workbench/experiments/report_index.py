@@ -217,7 +217,8 @@ def _timing_step(out: Path, quick: bool):
 def experiment_steps(out, *, quick: bool = False) -> list:
     """``[(name, callable or None), ...]``: the experiments of ``workbench experiments all``, in order.
 
-    ``None`` marks a step whose entry point is missing (it is skipped with a note).
+    ``None`` marks a step that cannot run here (it is skipped with a note saying why): the timing
+    step without its entry point, the characters step without any of their files.
     With `quick`: correspondence, ablation and transfer on the child decimated only
     (truth landmarks; our method and the closest-point baseline; the thesis'
     skin), solvers at 5000 vertices, timing at 1000 and 2000 vertices once,
@@ -250,6 +251,12 @@ def experiment_steps(out, *, quick: bool = False) -> list:
                                                          progress=False)))
     steps.append(("characters", _characters_step(out, quick)))
     return steps
+
+
+#: Why :func:`experiment_steps` gives a step as None, by the step's name.
+_SKIP_REASONS = {"timing": "no entry point (workbench.experiments.timing.run_timing)",
+                 "characters": "none of the third-party characters' files is on this machine "
+                               "(experiments.characters.default_testdata())"}
 
 
 def _characters_step(out: Path, quick: bool):
@@ -287,9 +294,9 @@ def run_all(out=None, *, quick: bool = False, keep_going: bool = True) -> list:
     for name, step in experiment_steps(out, quick=quick):
         t0 = time.perf_counter()
         if step is None:
-            runs.append({"step": name, "status": "skipped: no entry point (workbench.experiments.timing.run_timing)",
-                         "seconds": 0.0})
-            print(f"[all] {name}: skipped, its entry point is missing", flush=True)
+            reason = _SKIP_REASONS.get(name, "its entry point is missing")
+            runs.append({"step": name, "status": f"skipped: {reason}", "seconds": 0.0})
+            print(f"[all] {name}: skipped, {reason}", flush=True)
             continue
         print(f"[all] {name} ...", flush=True)
         try:
