@@ -1048,7 +1048,7 @@ def measure_batch(n: int = 8, work="reports/batch-runs", reports="reports", *, w
         table.to_csv(fh, index=False)
     runs_df = pd.DataFrame([{"run": k, **v} for k, v in runs.items()])
     lines = [
-        "# Batch transfer: 2 Dask workers against one process",
+        f"# Batch transfer: {workers} Dask workers against one process",
         "",
         f"`workbench batch --makehuman-variants {n} --workers {workers} --no-cache` against the same command with "
         f"`--workers 0` (in process, one target after the other). Source: MakeHuman's default character "
@@ -1066,7 +1066,8 @@ def measure_batch(n: int = 8, work="reports/batch-runs", reports="reports", *, w
         f"command (source load and target writing, the same serial work in both, included): "
         f"{info['speedup_command']:.2f}x. `sum_task_seconds` adds the targets' seconds as measured in the "
         "worker, `sum_cpu_seconds` the CPU time of those tasks; `load_*` are 1-minute load averages "
-        "(`os.getloadavg()`) sampled every 2 s. On 2 CPUs the ideal is 2x, reached only when nothing else runs.",
+        f"(`os.getloadavg()`) sampled every 2 s. On {os.cpu_count()} CPUs the ideal is "
+        f"{min(workers, os.cpu_count() or 1)}x, reached only when nothing else runs.",
         "",
         "## Targets",
         "",

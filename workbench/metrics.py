@@ -67,7 +67,7 @@ def errors_by_label(errors: np.ndarray, labels: np.ndarray) -> dict:
 
 
 def cumulative_curve(errors: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """% of vertices whose error is below each threshold (the Princeton correspondence protocol)."""
+    """% of vertices whose error is at or below each threshold (the Princeton correspondence protocol)."""
     errors = np.sort(np.asarray(errors, dtype=np.float64))
     return 100.0 * np.searchsorted(errors, np.asarray(thresholds), side="right") / len(errors)
 

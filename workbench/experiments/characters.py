@@ -8,7 +8,8 @@ position, but all its targets are MakeHuman bodies. A character from another
 tool has no true positions, but it has a rig made by its artist: each vertex
 belongs to the body part of the bone that moves it most. So the source's body
 parts should land on the same parts of the target's rig, both ways: MakeHuman's
-default body (its ``cmu_mb`` rig) onto the character, and the character onto
+base mesh (its 13380 body vertices as ``base.obj`` has them, without the default
+macro mix; its ``cmu_mb`` rig) onto the character, and the character onto
 that body (whose animation then plays on MakeHuman). For every method, with the
 same automatic landmarks:
 
@@ -296,7 +297,7 @@ def run_characters(*, out="reports", testdata=None, methods=METHODS, n_landmarks
     main = ["direction", "method", "source_vertices", "target_vertices", "n_landmarks", "seconds", "parts_%", "coarse_%",
             "swapped_%", "residual_%", "flipped", "flipped_area_%"]
     lines = ["# Correspondence onto characters from other tools", "",
-             "MakeHuman's default body (13380 vertices, the `cmu_mb` rig's skin) onto characters made by other "
+             "MakeHuman's base mesh (its 13380 body vertices as `base.obj` has them, the `cmu_mb` rig's skin) onto characters made by other "
              "tools, and each character onto that body, with automatic landmarks (the same points for every method; the peers start from our "
              "alignment). There are no true positions, so the target's own rig judges: the share of the "
              "source's surface whose image lies on the same body part of the target's rig (14 parts: head, "

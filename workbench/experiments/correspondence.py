@@ -199,7 +199,7 @@ def peer_correspondence(method: str, target: Mesh, height: float, lm: Landmarks,
     if method == "closest":
         return ClosestPointQuery(target.V, target.F).query(aligned.V).points
     if method not in ("nricp_amberg", "nricp_sumner"):
-        raise WorkbenchError(f"peer_correspondence: unknown method {method!r}, expected one of {METHODS[1:]}")
+        raise WorkbenchError(f"peer_correspondence: unknown method {method!r}, expected one of {PEERS}")
     import trimesh
     from trimesh import registration
     c = target.V.mean(axis=0)

@@ -220,7 +220,7 @@ def alignment_figure(*, size: str = "full", out="reports/figures", cache=True, n
     """Fig. 6.1-6.3: a transformed copy with the same topology, before and after the alignment.
 
     The target is the source (MakeHuman's default body) moved by ``x -> s R x + t``
-    (`scale`; `angles`: yaw, pitch, roll in degrees, intrinsic ``yxz``;
+    (`scale`; `angles`: yaw, pitch, roll in degrees, extrinsic ``yxz`` (scipy's lowercase axes);
     `translation` in dm). Landmarks: `n_landmarks` true pairs (the same vertex
     on both). The whole correspondence then runs on the pair: on a copy it
     should give every vertex back.

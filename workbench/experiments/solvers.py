@@ -186,8 +186,8 @@ def run_benchmark(*, out: str | Path = "reports", sizes=(5000, 13380, 53514)) ->
         with atomic_write(out / f"{name}.csv") as fh:
             df.to_csv(fh, index=False)
         with atomic_write(out / f"{name}.md") as fh:
-            fh.write(f"# {name}\n\nCommand: `workbench experiments solvers`. Medians of repeated runs where "
-                     "repeated; seconds on this machine.\n\n")
+            fh.write(f"# {name}\n\nCommand: `workbench experiments solvers`. Factorisations: the best of "
+                     "the repeated runs; solves: one run each; seconds on this machine.\n\n")
             fh.write(_markdown(df))
             fh.write("\n")
     return fac, sol

@@ -67,7 +67,7 @@ class Similarity:
         ``||s R a_k + t - b_k||`` per pair.
     rank : int
         Rank of the cross-covariance ``H`` (3 in general, 2 coplanar, 1
-        collinear; -1 when no rotation was fitted).
+        collinear, 0 uncorrelated (``H = 0``); -1 when no rotation was fitted).
     n_points : int
         Pairs with a positive weight.
     """

@@ -340,8 +340,8 @@ class LandmarkPicker:
         Pairs to start from.
     path : str or PathLike, optional
         The landmark file of the save / load buttons (default
-        ``landmarks.json``); if it exists and `landmarks` is None, its pairs
-        are loaded.
+        ``landmarks.json``); if it is given, exists and `landmarks` is None,
+        its pairs are loaded.
     window_size : (w, h)
         Pixels of the two views together.
     off_screen : bool, optional

@@ -1213,7 +1213,8 @@ def panels_side_by_side(panels: Sequence[dict], *, share_frame: bool = True,
           heat map (:func:`scalar_plotter`; computed elsewhere), with optional
           ``clim``, ``cmap`` and ``scalar_bar_title``;
         - ``labels`` (optional): the overlaid meshes' names, in their colours;
-        - ``opacity`` (optional): of the meshes (default 1, overlays 0.6);
+        - ``opacity`` (optional): of the meshes of a mesh or overlay panel (default 1, overlays
+          0.6; a heat map is opaque);
         - ``title`` (optional).
     share_frame : bool
         One camera framing every panel's meshes (sizes and positions compare);
