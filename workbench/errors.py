@@ -18,9 +18,9 @@ class WorkbenchError(ValueError):
     ----------
     message : str
         What was expected and what was found.
-    path : str or os.PathLike, optional
+    path : str or os.PathLike, optional, keyword-only
         The file the bad input came from.
-    where : str, optional
+    where : str, optional, keyword-only
         The place inside that file or input (``"line 12"``, ``"<skin id='x'>"``,
         ``"pair 3"``).
 

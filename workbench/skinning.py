@@ -132,7 +132,7 @@ def pose_mesh(character: Character, frames=None, *, motion: Motion | None = None
         Mesh, skeleton, skin and (unless `motion` is given) a motion.
     frames : int, slice or (k,) int, optional
         The frames to pose; all by default.
-    motion : Motion, optional
+    motion : Motion, optional, keyword-only
         A motion to use instead of ``character.motion``.
 
     Returns

@@ -260,7 +260,7 @@ class QuadraticEnergy:
             entries, the identity, ``Lap = M^-1 L``).
         T : (K, d) float64
             Targets.
-        weights : (K,) float64, optional
+        weights : (K,) float64, optional, keyword-only
             Non-negative; 1 by default.
 
         Examples
@@ -694,7 +694,7 @@ def solve_direct(energy: QuadraticEnergy, *, factor: Factor | None = None, metho
     ----------
     energy : QuadraticEnergy
         With ``A`` positive definite.
-    factor : Factor, optional
+    factor : Factor, optional, keyword-only
         A factorisation of ``energy.A`` to reuse; made here otherwise.
     method : str, keyword-only
         :func:`factorize`'s method when no factor is given.

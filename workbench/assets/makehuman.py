@@ -142,7 +142,7 @@ def asset_dir(*, fetch: bool = True) -> Path:
 
     Parameters
     ----------
-    fetch : bool
+    fetch : bool, keyword-only
         Fetch the assets (:func:`fetch_assets`) if they are not cached yet.
         With ``fetch=False`` a missing cache raises WorkbenchError.
 
@@ -245,9 +245,9 @@ def fetch_assets(*, cache_dir: str | os.PathLike | None = None, force: bool = Fa
 
     Parameters
     ----------
-    cache_dir : str or PathLike, optional
+    cache_dir : str or PathLike, optional, keyword-only
         The cache root (default :func:`cache_root`).
-    force : bool
+    force : bool, keyword-only
         Fetch and replace the cache even if it is already there.
 
     Returns
@@ -1157,7 +1157,7 @@ def load_rig(name: str = "default", *, shape: "Shape | str | None" = None) -> Ri
         One of :data:`RIGS`: ``default`` (163 bones, MakeHuman's default rig
         with toes, weights re-baked by anny: at most 9 influences),
         ``cmu_mb`` (31), ``game_engine`` (53), ``mixamo`` (52).
-    shape : Shape or str, optional
+    shape : Shape or str, optional, keyword-only
         The shape to place the rig on; ``None`` is the raw base mesh.
 
     Returns
@@ -1176,12 +1176,12 @@ def load_character(rig: str = "default", *, shape: "Shape | str | None" = None,
     ----------
     rig : str
         One of :data:`RIGS`.
-    shape : Shape or str, optional
+    shape : Shape or str, optional, keyword-only
         A macro shape (``None``: the raw base mesh; ``Shape()``: MakeHuman's
         default character).
-    motion : Motion, optional
+    motion : Motion, optional, keyword-only
         A motion with one entry per skeleton joint.
-    max_influences : int, optional
+    max_influences : int, optional, keyword-only
         Keep only each vertex's largest weights (renormalised), e.g. 4 for
         game engines; by default all the file's influences are kept.
 
@@ -1262,7 +1262,7 @@ def topology_base_vertices(name: str, *, tol: float = 1e-4) -> np.ndarray:
     ----------
     name : str
         One of :data:`TOPOLOGIES`.
-    tol : float
+    tol : float, keyword-only
         Largest distance (decimetres) still counted as the same place.
 
     Returns

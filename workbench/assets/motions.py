@@ -135,9 +135,9 @@ def generate_motion(skeleton: Skeleton, name: str = "walk", *, n_frames: int | N
         ``walk``: two gait cycles of 1 s, walking forward; ``wave``: the right
         arm raised, waving the forearm three times; ``squat``: down to thighs
         level and back up, twice.
-    n_frames : int, optional
+    n_frames : int, optional, keyword-only
         Number of frames (>= 2); default ``2 * fps`` (60 at 30 fps).
-    fps : float
+    fps : float, keyword-only
         Frames per second.
 
     Returns

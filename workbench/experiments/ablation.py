@@ -260,15 +260,15 @@ def run_ablation(*, out: str | Path = "reports", landmark_modes=LANDMARK_KINDS, 
     ----------
     out : path, keyword-only
         Report folder (created if missing).
-    landmark_modes : sequence of {"truth", "auto"}
-    shapes : sequence of str, optional
+    landmark_modes : sequence of {"truth", "auto"}, keyword-only
+    shapes : sequence of str, optional, keyword-only
         Target shapes (default: the correspondence benchmark's three).
-    remeshes : sequence of str
+    remeshes : sequence of str, keyword-only
         As in :func:`~workbench.experiments.datasets.correspondence_pairs`.
-    poses : sequence of str
+    poses : sequence of str, keyword-only
         Also the decimated targets in these poses (``("tpose",)``; empty for none), seeded as the
         correspondence benchmark seeds them.
-    n_landmarks, seed : int
+    n_landmarks, seed : int, keyword-only
 
     Returns
     -------

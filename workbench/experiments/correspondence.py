@@ -114,7 +114,7 @@ def level_departure(pair: CorrespondencePair, labels: np.ndarray, *, bins: int =
         A pair whose source is MakeHuman's body.
     labels : (n,) int64
         The source's body parts (:func:`source_parts`).
-    bins : int
+    bins : int, keyword-only
         How many equal bins of ``f_s``.
 
     Returns
@@ -370,7 +370,7 @@ def target_check(df: pd.DataFrame, *, ours: str = "workbench") -> pd.DataFrame:
     df : pandas.DataFrame
         The benchmark's table (``pair``, ``landmarks``, ``method``, ``seconds``,
         ``x_ours``, ``mean_%``, ``p95_%``), one row per pair, landmarks and method.
-    ours : str
+    ours : str, keyword-only
         The method judged, a key of :data:`PAIRED` (``workbench`` or ``workbench_fast``):
         its speed-ups are read from that key's column (``x_ours`` or ``x_fast``).
 

@@ -242,16 +242,16 @@ def correspondence_pair(shape: str, *, remesh: str = "decimate", fraction: float
     ----------
     shape : str
         A key of :data:`TARGET_SHAPES`, a preset name or a ``Shape.parse`` string.
-    remesh : {"decimate", "topology", "resample", "none"}
+    remesh : {"decimate", "topology", "resample", "none"}, keyword-only
         ``decimate``: the variant decimated to `fraction` of its faces;
         ``topology``: the MPFB2 topology `topology` carried onto the variant;
         ``resample``: the same with every vertex moved off the body's vertices
         (:func:`resample_topology`, seeded by `seed`);
         ``none``: the variant itself (same topology as the source).
-    move : bool
+    move : bool, keyword-only
         Apply a random similarity (rotation about up of +-60 deg, tilt +-10 deg,
         scale 0.8-1.25, a translation) to the target and the truth.
-    pose : {"rest", "tpose"}
+    pose : {"rest", "tpose"}, keyword-only
         The target's pose (:func:`posed_variant`); the source stays at rest.
     """
     from ..assets import makehuman as mh

@@ -140,7 +140,7 @@ def write_index(reports_dir="reports", *, runs=None) -> Path:
     ----------
     reports_dir : path
         The report folder.
-    runs : sequence of dict, optional
+    runs : sequence of dict, optional, keyword-only
         Steps of a ``workbench experiments all`` run (``step``, ``seconds``,
         ``status``), listed in a section of their own.
 
@@ -276,9 +276,9 @@ def run_all(out=None, *, quick: bool = False, keep_going: bool = True) -> list:
     ----------
     out : path, optional
         The report folder (default ``reports``, with `quick` ``reports/quick``).
-    quick : bool
+    quick : bool, keyword-only
         The reduced run of :func:`experiment_steps`.
-    keep_going : bool
+    keep_going : bool, keyword-only
         A failing step is recorded (``status`` starts with ``failed``) and the
         others still run; with False the first failure is raised (after the
         index is written).

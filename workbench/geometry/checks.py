@@ -243,7 +243,7 @@ def clean_mesh(mesh: Mesh, *, what: str | None = None) -> tuple[Mesh, np.ndarray
     Parameters
     ----------
     mesh : Mesh
-    what : str, optional
+    what : str, optional, keyword-only
         Names the mesh in the log (default: its name).
 
     Returns
@@ -290,7 +290,7 @@ def drop_degenerate_faces(mesh: Mesh, *, what: str | None = None,
     Parameters
     ----------
     mesh : Mesh
-    what : str, optional
+    what : str, optional, keyword-only
         Names the mesh in the log (default: its name).
     area_tol : float, keyword-only
         As in :func:`check_mesh`.

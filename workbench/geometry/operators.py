@@ -60,7 +60,7 @@ def mesh_arrays(V, F, *, what: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
         Vertex positions (finite).
     F : (m, 3) array_like of int
         Triangles, indices into `V`; at least one.
-    what : str
+    what : str, keyword-only
         Names the mesh in error messages.
 
     Returns

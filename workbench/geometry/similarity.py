@@ -136,7 +136,7 @@ def similarity(A, B, *, scale: bool = True, rotation: bool = True, translation: 
         Allow an improper orthonormal ``R`` (``det = -1``) when it fits better.
         With ``rotation=False`` and ``reflection=False`` the scale is kept
         ``>= 0``.
-    weights : (k,) array_like of float, optional
+    weights : (k,) array_like of float, optional, keyword-only
         Non-negative weights ``w_k`` (not all zero); equal by default.
 
     Returns

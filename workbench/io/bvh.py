@@ -424,7 +424,7 @@ def parse_bvh(text: str, *, path: str | os.PathLike | None = None) -> tuple[Skel
     ----------
     text : str
         The whole file (``bytes`` are decoded as UTF-8).
-    path : str or os.PathLike, optional
+    path : str or os.PathLike, optional, keyword-only
         Only used in error messages and as the motion's name.
 
     Returns

@@ -1113,14 +1113,14 @@ def read_collada(path: str | os.PathLike, *, up_axis: str | None = "Y", fps: flo
     ----------
     path : str or PathLike
         The ``.dae`` file; it is only read.
-    up_axis : {"Y", "Z", "X", None}, optional
+    up_axis : {"Y", "Z", "X", None}, optional, keyword-only
         Convert to this up axis (default Y-up); None keeps the file's axes.
-    fps : float, optional
+    fps : float, optional, keyword-only
         Resample the animation at this rate; by default on the coarsest uniform
         grid holding every key time (see the module notes).
-    normalize : bool, optional
+    normalize : bool, optional, keyword-only
         Rescale weights that do not sum to 1 (a logged repair) instead of raising.
-    controller : str, optional
+    controller : str, optional, keyword-only
         The id of the skin ``<controller>`` to read when the scene has several.
 
     Returns
@@ -1427,16 +1427,16 @@ def write_collada(path: str | os.PathLike, character: Character, *, up_axis: str
     character : Character
         ``mesh`` ``(n, 3)``, ``skeleton`` of ``J`` joints, ``skin`` ``(n, J)``,
         optional ``motion``.
-    up_axis : {"Y", "Z", "X"}, optional
+    up_axis : {"Y", "Z", "X"}, optional, keyword-only
         The up axis the character's coordinates use (written as ``<up_axis>``;
         nothing is rotated).
-    meter : float, optional
+    meter : float, optional, keyword-only
         Metres per unit of the character (MakeHuman: decimetres, 0.1).
-    unit_name : str, optional
+    unit_name : str, optional, keyword-only
         The unit's name; derived from `meter` by default (``"decimeter"``).
-    normals : bool, optional
+    normals : bool, optional, keyword-only
         Also write area-weighted vertex normals.
-    precision : int, optional
+    precision : int, optional, keyword-only
         Significant digits of the numbers; by default exact (shortest repr).
 
     Notes

@@ -34,7 +34,7 @@ def read_obj(path: str | os.PathLike, *, group: str | None = None) -> Mesh:
     ----------
     path : str or PathLike
         The ``.obj`` file.
-    group : str, optional
+    group : str, optional, keyword-only
         Keep only the faces of this ``g`` group; the vertices they use are
         kept in file order and ``Mesh.vertex_map`` gives their file index.
 
@@ -177,7 +177,7 @@ def write_obj(path: str | os.PathLike, mesh: Mesh, *, precision: int | None = No
     ----------
     path : str or PathLike
     mesh : Mesh
-    precision : int, optional
+    precision : int, optional, keyword-only
         Decimals per coordinate; ``None`` writes each float exactly (``%.17g``).
     """
     with atomic_write(path) as fh:

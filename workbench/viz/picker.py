@@ -78,9 +78,9 @@ class PickerState:
     ----------
     source_mesh, target_mesh : Mesh
         The meshes clicked on (``n_s`` and ``n_t`` vertices, any topologies).
-    landmarks : Landmarks, optional
+    landmarks : Landmarks, optional, keyword-only
         Pairs to start from (checked against the meshes).
-    max_distance : float
+    max_distance : float, keyword-only
         A clicked point farther than this fraction of its mesh's
         bounding-box diagonal from the mesh is refused (a click lands on the
         rendered surface, so the distance is normally ~0).
@@ -287,7 +287,7 @@ class PickerState:
         Parameters
         ----------
         path : str or PathLike
-        meta : dict, optional
+        meta : dict, optional, keyword-only
             Merged into the file's ``meta`` (which records the meshes' names
             and vertex counts and that the picker made it).
 
@@ -336,15 +336,15 @@ class LandmarkPicker:
     Parameters
     ----------
     source_mesh, target_mesh : Mesh
-    landmarks : Landmarks, optional
+    landmarks : Landmarks, optional, keyword-only
         Pairs to start from.
-    path : str or PathLike, optional
+    path : str or PathLike, optional, keyword-only
         The landmark file of the save / load buttons (default
         ``landmarks.json``); if it is given, exists and `landmarks` is None,
         its pairs are loaded.
-    window_size : (w, h)
+    window_size : (w, h), keyword-only
         Pixels of the two views together.
-    off_screen : bool, optional
+    off_screen : bool, optional, keyword-only
         Render off screen (default: when headless, as the other views).
 
     Attributes
@@ -596,7 +596,7 @@ class LandmarkPicker:
 
         Parameters
         ----------
-        interactive : bool, optional
+        interactive : bool, optional, keyword-only
             True: a server-rendered trame view (pyvista's ``"server"``
             backend, the trame server rendering this plotter) in which a
             right-click picks; an ImportError says what to install if trame

@@ -129,9 +129,9 @@ def configure(*, window_size: tuple[int, int] = WINDOW_SIZE, backend: str | None
 
     Parameters
     ----------
-    window_size : (w, h)
+    window_size : (w, h), keyword-only
         Default pixels of a single view (the side-by-side views multiply it).
-    backend : str, optional
+    backend : str, optional, keyword-only
         A pyvista Jupyter backend (``"trame"``, ``"static"``, ...). Default
         :func:`choose_backend`: ``"trame"`` in a Jupyter kernel (JupyterLab),
         the only pyvista mode in which mouse picking fires, so
@@ -205,7 +205,7 @@ def on_main_thread(fn, *, coalesce: bool = False):
     Parameters
     ----------
     fn : callable
-    coalesce : bool
+    coalesce : bool, keyword-only
         Keep only the latest queued call (a playing slider skips frames
         rather than falling behind); else every call runs, in order (buttons).
     """
@@ -466,16 +466,16 @@ def scalar_plotter(mesh: Mesh, values: np.ndarray, *, clim: tuple[float, float] 
         ``n`` vertices.
     values : (n,) array_like of float
         One finite value per vertex (an error, a distance...; computed elsewhere).
-    clim : (lo, hi), optional
+    clim : (lo, hi), optional, keyword-only
         Colour range; default the values' range.
-    cmap : str
+    cmap : str, keyword-only
         A matplotlib colour map name; the default (light yellow to dark red)
         keeps low values light, so the body's shading stays readable.
-    title, scalar_bar_title : str
-    show_scalar_bar : bool
-    plotter : pyvista.Plotter, optional
+    title, scalar_bar_title : str, keyword-only
+    show_scalar_bar : bool, keyword-only
+    plotter : pyvista.Plotter, optional, keyword-only
         Draw into this plotter's active subplot.
-    bounds : (2, 3) float64, optional
+    bounds : (2, 3) float64, optional, keyword-only
         Frame the camera on these bounds (default: the mesh's).
 
     Returns
@@ -515,12 +515,12 @@ def show_scalars_side_by_side(meshes: Sequence[Mesh], values: Sequence[np.ndarra
         ``k`` meshes (any topologies).
     values : sequence of (n_i,) float arrays
         ``values[i]`` has one value per vertex of ``meshes[i]``.
-    titles : sequence of str, optional
-    clim : (lo, hi), optional
+    titles : sequence of str, optional, keyword-only
+    clim : (lo, hi), optional, keyword-only
         Shared colour range (default: the range of all values), so the panels compare.
-    cmap, scalar_bar_title : str
+    cmap, scalar_bar_title : str, keyword-only
         One scalar bar is drawn, under the last panel.
-    window_size : (w, h), optional
+    window_size : (w, h), optional, keyword-only
         Default 400 x 640 pixels per panel.
 
     Returns
@@ -552,15 +552,15 @@ def overlay_plotter(meshes: Sequence[Mesh], *, colors: Sequence[str] | None = No
     ----------
     meshes : sequence of Mesh
         Drawn in their own coordinates, so a misalignment shows.
-    colors : sequence of str, optional
+    colors : sequence of str, optional, keyword-only
         Default :data:`OVERLAY_COLORS` (source warm, target cool).
-    labels : sequence of str, optional
+    labels : sequence of str, optional, keyword-only
         A name per mesh, written in its colour in a corner (up to 4).
-    opacity : float
+    opacity : float, keyword-only
         In ``[0, 1]``.
-    title : str, optional
-    plotter : pyvista.Plotter, optional
-    bounds : (2, 3) float64, optional
+    title : str, optional, keyword-only
+    plotter : pyvista.Plotter, optional, keyword-only
+    bounds : (2, 3) float64, optional, keyword-only
         Camera framing (default: the union of the meshes' bounds).
 
     Returns
@@ -597,11 +597,11 @@ def show_overlays_side_by_side(groups: Sequence[Sequence[Mesh]], *, titles: Sequ
     ----------
     groups : sequence of sequences of Mesh
         ``groups[i]`` are the meshes overlaid in panel ``i``.
-    titles : sequence of str, optional
-    colors, labels : sequences of str, optional
+    titles : sequence of str, optional, keyword-only
+    colors, labels : sequences of str, optional, keyword-only
         The same for every panel (the legend is drawn in the last one).
-    opacity : float
-    window_size : (w, h), optional
+    opacity : float, keyword-only
+    window_size : (w, h), optional, keyword-only
 
     Returns
     -------
@@ -636,19 +636,19 @@ def add_markers(plotter, P: np.ndarray, *, radius: float, color: str = "#c0392b"
         Into its active subplot; an earlier drawing called `name` in that
         subplot is replaced, and ``k = 0`` removes it.
     P : (k, 3) float64
-    radius : float
+    radius : float, keyword-only
         Sphere radius (see :func:`marker_radius`).
-    color : str
+    color : str, keyword-only
         Used when `scalars` is None.
-    labels : sequence of str, optional
+    labels : sequence of str, optional, keyword-only
         One per point (e.g. the pair numbers).
-    name : str
-    font_size : int
-    scalars : (k,) float64, optional
+    name : str, keyword-only
+    font_size : int, keyword-only
+    scalars : (k,) float64, optional, keyword-only
         Colour the spheres by value with `cmap` (e.g. the pair number, so a pair
         has the same colour on both meshes).
-    cmap : str
-    clim : (lo, hi), optional
+    cmap : str, keyword-only
+    clim : (lo, hi), optional, keyword-only
     """
     pv = _pv()
     P = np.asarray(P, dtype=np.float64)
@@ -693,13 +693,13 @@ def landmarks_plotter(source: Mesh, target: Mesh, landmarks, *, labels=None, tit
     landmarks : Landmarks
         ``K`` pairs on `source` / `target` (their positions are evaluated
         from the stored face + barycentric coordinates).
-    labels : sequence of str, optional
+    labels : sequence of str, optional, keyword-only
         ``K`` labels (default the pair numbers 0..K-1).
-    titles : (str, str)
-    show_labels : bool
-    opacity : float
+    titles : (str, str), keyword-only
+    show_labels : bool, keyword-only
+    opacity : float, keyword-only
         Of the meshes (lower it to see points on the far side).
-    radius_fraction : float
+    radius_fraction : float, keyword-only
         Sphere radius as a fraction of each mesh's bounding-box diagonal.
 
     Returns
@@ -784,24 +784,24 @@ def skeleton_side_by_side(meshes: Sequence[Mesh], skeletons: Sequence[Skeleton],
         ``skeletons[i]`` has ``J_i`` joints (its parents give the bones).
     joints : sequence of (J_i, 3) float arrays
         Joint world positions (computed elsewhere, e.g. ``skinning.joint_positions``).
-    titles : sequence of str, optional
-    categories : sequence of ((J_i,) str or None), optional
+    titles : sequence of str, optional, keyword-only
+    categories : sequence of ((J_i,) str or None), optional, keyword-only
         A label per joint (e.g. how it was placed); each label gets a colour of
         :data:`CATEGORY_COLORS` (the same label the same colour in every
         panel) and a coloured word in the panel's lower corner.
-    reference_joints : sequence of ((J_i, 3) float or None), optional
+    reference_joints : sequence of ((J_i, 3) float or None), optional, keyword-only
         A second set of positions for the same skeleton (e.g. the true rig),
         drawn as thin :data:`REFERENCE_COLOR` bones under the result.
-    reference_label : str
+    reference_label : str, keyword-only
         Its word in the corner.
-    opacity : float
+    opacity : float, keyword-only
         Of the meshes, in ``[0, 1]`` (low, so the bones show through).
-    share_frame : bool
+    share_frame : bool, keyword-only
         One camera framing all meshes (their relative sizes show); else each
         panel frames its own mesh.
-    point_size : float
+    point_size : float, keyword-only
         Joint dots, in pixels.
-    window_size : (w, h), optional
+    window_size : (w, h), optional, keyword-only
         Default 420 x 640 pixels per panel.
 
     Returns
@@ -906,15 +906,15 @@ def weights_side_by_side(meshes: Sequence[Mesh], weights: Sequence[Sequence[np.n
     weights : sequence of sequences of (n_c,) float arrays
         ``weights[r][c]`` is one bone's weight at each vertex of ``meshes[c]``
         (computed elsewhere), drawn on the fixed range ``[0, 1]``.
-    titles : sequence of str, optional
+    titles : sequence of str, optional, keyword-only
         One per column.
-    row_labels : sequence of str, optional
+    row_labels : sequence of str, optional, keyword-only
         One per row (e.g. the bone's name), written under the column title.
-    cmap : str
-    share_frame : bool
+    cmap : str, keyword-only
+    share_frame : bool, keyword-only
         One camera framing all meshes; by default each panel frames its mesh,
         so small and large bodies fill their panels alike.
-    panel_size : (w, h)
+    panel_size : (w, h), keyword-only
         Pixels per panel.
 
     Returns
@@ -958,14 +958,14 @@ def weights_browser(meshes: Sequence[Mesh], weights: Sequence, names: Sequence[s
         the columns are the joints of `names`.
     names : sequence of str
         ``J`` joint names (the columns of every weight matrix).
-    titles : sequence of str, optional
+    titles : sequence of str, optional, keyword-only
         One per column.
-    options : sequence of str, optional
+    options : sequence of str, optional, keyword-only
         The bones offered (default all of `names`).
-    bone : str, optional
+    bone : str, optional, keyword-only
         Shown first (default the first option).
-    cmap : str
-    panel_size : (w, h)
+    cmap : str, keyword-only
+    panel_size : (w, h), keyword-only
 
     Returns
     -------
@@ -1070,20 +1070,20 @@ def poses_side_by_side(meshes: Sequence[Mesh], frames_V: Sequence[np.ndarray], *
     frames_V : sequence of (f, n_i, 3) float arrays
         ``frames_V[i]``: posed vertices of ``meshes[i]`` at the ``f`` frames
         shown (e.g. ``pose_mesh(character, frames=[...])``); same ``f`` for all.
-    skeletons : sequence of Skeleton, optional
-    frames_joints : sequence of (f, J_i, 3) float arrays, optional
+    skeletons : sequence of Skeleton, optional, keyword-only
+    frames_joints : sequence of (f, J_i, 3) float arrays, optional, keyword-only
         Posed joints (e.g. ``joint_positions(skeleton, motion.frames([...]))``),
         drawn over the meshes (lower `opacity` to see them).
-    titles : sequence of str, optional
+    titles : sequence of str, optional, keyword-only
         One per character (row).
-    labels : sequence of str, optional
+    labels : sequence of str, optional, keyword-only
         One per frame (column); default ``frame 0``, ``frame 1`` ...
-    opacity : float
-    share_frame : bool
+    opacity : float, keyword-only
+    share_frame : bool, keyword-only
         One camera for every panel (sizes and distances walked compare);
         else one per row (each character fills its row). Either way a row's
         camera frames all its frames, so the motion shows.
-    panel_size : (w, h)
+    panel_size : (w, h), keyword-only
 
     Returns
     -------
@@ -1123,18 +1123,18 @@ def motion_player_side_by_side(meshes: Sequence[Mesh], frames_V: Sequence[np.nda
         ``k`` characters' meshes.
     frames_V : sequence of (f, n_i, 3) float arrays
         Posed vertices of each character (e.g. :func:`workbench.pose_mesh`), same ``f``.
-    skeletons : sequence of Skeleton, optional
-    frames_joints : sequence of (f, J_i, 3) float arrays, optional
+    skeletons : sequence of Skeleton, optional, keyword-only
+    frames_joints : sequence of (f, J_i, 3) float arrays, optional, keyword-only
         Posed joints, drawn when given (with `skeletons`).
-    titles : sequence of str, optional
-    opacity : float
+    titles : sequence of str, optional, keyword-only
+    opacity : float, keyword-only
         Of the meshes.
-    share_frame : bool
+    share_frame : bool, keyword-only
         One camera for all panels (framing every frame of every character),
         else one per character; fixed over the frames either way, so motion shows.
-    fps : float
+    fps : float, keyword-only
         Playback rate.
-    panel_size : (w, h)
+    panel_size : (w, h), keyword-only
 
     Returns
     -------
@@ -1216,10 +1216,10 @@ def panels_side_by_side(panels: Sequence[dict], *, share_frame: bool = True,
         - ``opacity`` (optional): of the meshes of a mesh or overlay panel (default 1, overlays
           0.6; a heat map is opaque);
         - ``title`` (optional).
-    share_frame : bool
+    share_frame : bool, keyword-only
         One camera framing every panel's meshes (sizes and positions compare);
         else each panel frames its own.
-    panel_size : (w, h)
+    panel_size : (w, h), keyword-only
         Pixels per panel.
 
     Returns
