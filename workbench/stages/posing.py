@@ -31,8 +31,9 @@ on the source itself settle it. On the benchmark's same-pose pairs with true
 landmarks the fits were the same without the coarse level, and it saved about
 0.5 s a pair; 1, 2, 3 or 10 steps gave the same fits there (median mean error
 0.0847 / 0.0848 / 0.0848 / 0.0855 %), and 3 instead of 10 save about 0.13 s of
-a pair's 2.8 s. After a coarse level the 10 steps are needed (3 there: the
-T-posed short thin woman 0.121 -> 0.130 %).
+a pair's 2.8 s. After a coarse level automatic landmarks keep 10 steps: 3 there
+cost the T-posed short thin woman 0.121 -> 0.130 % (measured with true landmarks,
+which then took 10 too).
 
 Where the pose differs, the landmarks are given or refined (not raw automatic
 ones, nor any that a refit re-estimates) and the posed source is nearly isometric to the aligned one (its mean
