@@ -369,16 +369,29 @@ def test_unmatched_joints_keep_their_rest_pose_and_names_map_matches_them(humano
     skel, _ = humanoid
     clip_skel, _ = _clip_skeleton(skel, prefix="")
     names = list(clip_skel.names)
-    names[skel.index("lowerarm01.L")] = "forearm_of_the_clip"          # no name that a rig uses
+    names[skel.index("neck01")] = "nape_of_the_clip"      # no name that a rig uses, not a part a motion needs
     renamed = dataclasses.replace(clip_skel, names=names)
     motion = generate_motion(clip_skel, "walk", n_frames=6)
     a = adapt_motion(skel, renamed, motion)
-    j = skel.index("lowerarm01.L")
+    j = skel.index("neck01")
     np.testing.assert_allclose(a.rotations[:, j], np.broadcast_to(np.eye(3), (6, 3, 3)))
-    b = adapt_motion(skel, renamed, motion, names_map={"lowerarm01.L": "forearm_of_the_clip"})
+    b = adapt_motion(skel, renamed, motion, names_map={"neck01": "nape_of_the_clip"})
     c = adapt_motion(skel, clip_skel, motion)
     np.testing.assert_allclose(b.rotations, c.rotations, atol=1e-12)
     assert not np.allclose(a.rotations[:, j], c.rotations[:, j])
+
+
+def test_a_joint_of_unknown_name_is_matched_by_its_body_part(humanoid):
+    """A forearm named as no rig names it: the clip's body parts come from its shape
+    (:func:`workbench.assets.roles.structural_roles`), so it still plays the clip's forearm."""
+    from workbench.stages.retarget import adapt_motion
+    skel, _ = humanoid
+    clip_skel, _ = _clip_skeleton(skel, prefix="")
+    names = list(clip_skel.names)
+    names[skel.index("lowerarm01.L")] = "forearm_of_the_clip"
+    motion = generate_motion(clip_skel, "walk", n_frames=6)
+    a = adapt_motion(skel, dataclasses.replace(clip_skel, names=names), motion)
+    np.testing.assert_allclose(a.rotations, adapt_motion(skel, clip_skel, motion).rotations, atol=1e-12)
 
 
 def test_match_joints_strips_prefixes_and_folds_case_when_unambiguous():
@@ -403,11 +416,23 @@ def test_adapt_motion_refuses_what_it_cannot_match(humanoid):
     motion = generate_motion(clip_skel, "walk", n_frames=3)
     names = list(clip_skel.names)
     names[0] = "pelvis_of_another"
-    with pytest.raises(WorkbenchError, match="no joint named 'root' \\(the root\\)"):
-        adapt_motion(skel, dataclasses.replace(clip_skel, names=names), motion)
     few = [n if k in (0, 1) else f"other{k}" for k, n in enumerate(clip_skel.names)]
+    # standing, the clip's body parts come from its shape, whatever its joints are called
+    reference = adapt_motion(skel, clip_skel, motion)
+    np.testing.assert_allclose(adapt_motion(skel, dataclasses.replace(clip_skel, names=names), motion).rotations,
+                               reference.rotations, atol=1e-12)
+    X, Y = (joint_positions(skel, m) for m in (adapt_motion(skel, dataclasses.replace(clip_skel, names=few), motion),
+                                               reference))
+    for a, b in (("upperleg01.L", "lowerleg01.L"), ("lowerleg01.R", "foot.R"), ("upperarm01.R", "lowerarm01.R"),
+                 ("lowerarm01.L", "wrist.L"), ("spine05", "spine03")):     # the limbs point as the named clip's
+        u, v = (Z[:, skel.index(b)] - Z[:, skel.index(a)] for Z in (X, Y))
+        np.testing.assert_allclose(u, v, atol=1e-9)
+    # lying (z up), it has only its names
+    lying = clip_skel.offsets[:, [0, 2, 1]]
+    with pytest.raises(WorkbenchError, match="no joint named 'root' \\(the root\\)"):
+        adapt_motion(skel, dataclasses.replace(clip_skel, names=names, offsets=lying), motion)
     with pytest.raises(WorkbenchError, match="no joint named as 13 of the skeleton's 15 joints with children"):
-        adapt_motion(skel, dataclasses.replace(clip_skel, names=few), motion)
+        adapt_motion(skel, dataclasses.replace(clip_skel, names=few, offsets=lying), motion)
     swapped = list(clip_skel.names)              # the left knee's name on the right knee and back
     a, b = skel.index("lowerleg01.L"), skel.index("lowerleg01.R")
     swapped[a], swapped[b] = swapped[b], swapped[a]

@@ -1,10 +1,11 @@
 """Procedural motions for a humanoid rig: a walk cycle, a wave and a squat.
 
 The motions are generated from the skeleton itself, so they fit any of the
-MakeHuman rigs (and any humanoid skeleton whose joints can be recognised by
-name). Joints are found by their role (left upper leg, right forearm, ...)
-from a table of the names used by the MakeHuman ``default``, ``cmu_mb``,
-``game_engine`` and ``mixamo`` rigs and by CMU mocap. The body's axes come
+MakeHuman rigs and any other humanoid skeleton. Joints are found by their role
+(left upper leg, right forearm, ...) from a table of the names used by the
+MakeHuman ``default``, ``cmu_mb``, ``game_engine`` and ``mixamo`` rigs and by CMU
+mocap, or, for other names, from the skeleton's hierarchy and rest pose
+(:mod:`workbench.assets.roles`). The body's axes come
 from the rest pose: *up* is +y, *left* points from the right hip joint to the
 left one, and *forward* is ``left x up`` (a right-handed frame). Every angle
 is a rotation about one of these axes, expressed in each joint's own rest
@@ -19,12 +20,17 @@ the root. Generation is deterministic: no random numbers are used.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
 from ..skinning import rest_world_transforms
+from .roles import structural_roles
+
+logger = logging.getLogger(__name__)
 
 __all__ = ["MOTIONS", "REQUIRED_ROLES", "generate_motion", "find_roles", "body_axes"]
 
@@ -57,7 +63,12 @@ def _strip(name: str) -> str:
 
 
 def find_roles(skeleton: Skeleton) -> dict:
-    """Map body roles to joint indices by name.
+    """Map body roles to joint indices: by name, else from the skeleton's shape.
+
+    The names of the MakeHuman rigs, Mixamo, Unreal's mannequin and CMU mocap are
+    known (``_ROLE_NAMES``). A rig where they do not find every role a motion needs
+    (pelvis, legs, arms) is recognised from its hierarchy and rest pose instead
+    (:func:`workbench.assets.roles.structural_roles`; Khronos' CesiumMan, say).
 
     Returns
     -------
@@ -68,7 +79,8 @@ def find_roles(skeleton: Skeleton) -> dict:
     Raises
     ------
     WorkbenchError
-        If a role a motion needs (pelvis, legs, arms) has no joint.
+        If a role a motion needs (pelvis, legs, arms) has no joint of that name and
+        the skeleton's shape is not a recognisable humanoid either.
     """
     by_name = {_strip(n): j for j, n in enumerate(skeleton.names) if not skeleton.end_sites[j]}
     roles = {}
@@ -78,10 +90,16 @@ def find_roles(skeleton: Skeleton) -> dict:
                 roles[role] = by_name[n]
                 break
     missing = [r for r in REQUIRED_ROLES if r not in roles]
-    if missing:
-        raise WorkbenchError(f"generate_motion: no joint for role {missing[0]!r} "
-                             f"(looked for {_ROLE_NAMES[missing[0]]}); the skeleton is not a known humanoid rig")
-    return roles
+    if not missing:
+        return roles
+    try:
+        found = structural_roles(skeleton)
+    except WorkbenchError as exc:
+        raise WorkbenchError(f"find roles: no joint for role {missing[0]!r} (looked for {_ROLE_NAMES[missing[0]]}), "
+                             f"and the skeleton's shape says no more: {exc}") from None
+    logger.debug("find roles: joint names unknown (no %r), body parts found from the skeleton's shape: %s",
+                missing[0], ", ".join(f"{r}={skeleton.names[j]}" for r, j in found.items()))
+    return found
 
 
 def body_axes(skeleton: Skeleton, roles: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

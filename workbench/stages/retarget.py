@@ -310,7 +310,7 @@ def _rotation_between(U: np.ndarray, V: np.ndarray) -> np.ndarray:
 
 
 def _roles(skeleton: Skeleton) -> dict:
-    """:func:`workbench.assets.motions.find_roles`, or ``{}`` for a skeleton that is not a known humanoid rig."""
+    """:func:`workbench.assets.motions.find_roles`, or ``{}`` for a skeleton whose parts neither names nor shape show."""
     try:
         return find_roles(skeleton)
     except WorkbenchError:
@@ -326,9 +326,10 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     Taking its local rotations as they are would add the difference of the two rests
     to every frame. Here every bone points where the clip's bone points:
 
-    * joints are matched by name (:func:`match_joints`), then by body part where both are
-      known humanoid rigs (:func:`workbench.assets.motions.find_roles`: MakeHuman's
-      ``upperleg01.L`` plays CMU's ``LeftUpLeg``); the root must be matched, or be a floor
+    * joints are matched by name (:func:`match_joints`), then by body part where both rigs'
+      parts are found (:func:`workbench.assets.motions.find_roles`, by name or from the
+      rig's shape: MakeHuman's ``upperleg01.L`` plays CMU's ``LeftUpLeg``, and so does
+      CesiumMan's ``leg_joint_L_1``); the root must be matched, or be a floor
       joint above a single chain to a matched joint (a game rig's ``Root``), and so must
       every body part found, or at least half of the joints with children;
     * each matched joint ``j`` gets the rotation ``A_j`` taking its rest directions to
@@ -404,7 +405,7 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
             j = int(skeleton.children(j)[0])
         if not have[j]:
             raise WorkbenchError(f"adapt motion: the motion has no joint named {skeleton.names[r]!r} (the root); "
-                                 "name its joint in names_map")
+                                 "name its joint in names_map (--motion-names on the command line)")
     inner = np.array([len(skeleton.children(j)) > 0 for j in range(J)])
     unmatched = [skeleton.names[j] for j in np.flatnonzero(inner & ~have)]
     listed = ", ".join(unmatched[:12]) + (f" ... ({len(unmatched)})" if len(unmatched) > 12 else "")
@@ -416,7 +417,7 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
         raise WorkbenchError(f"adapt motion: the motion has no joint named as {len(unmatched)} of the skeleton's "
                              f"{int(inner.sum())} joints with children ({', '.join(unmatched[:5])}"
                              f"{' ...' if len(unmatched) > 5 else ''}), nor one for each of its body parts "
-                             "(pelvis, legs, arms); give names_map")
+                             "(pelvis, legs, arms); give names_map (--motion-names on the command line)")
     mpar = motion_skeleton.parents
     for j in np.flatnonzero(have):
         a = anc[j]
