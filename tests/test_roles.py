@@ -159,3 +159,27 @@ def test_generated_walk_on_cesium_man_swings_its_legs_in_antiphase():
     ahead_l, ahead_r = P[:, lf, 0] - P[:, pelvis, 0], P[:, rf, 0] - P[:, pelvis, 0]    # CesiumMan faces +x
     assert np.corrcoef(ahead_l, ahead_r)[0, 1] < -0.9
     assert P[-1, pelvis, 0] - P[0, pelvis, 0] > 0.5                                    # walked forward
+
+
+def test_a_clip_standing_along_z_is_stood_up_and_played_knee_for_knee():
+    """MakeHuman 1.0's walk (Z up, ``UpLeg_L``, zero-length ``__*`` helpers) on MakeHuman's cmu_mb rig."""
+    from workbench.assets.makehuman import load_character
+    from workbench.assets.roles import upright_turn
+    from workbench.stages.retarget import adapt_motion, turned_motion
+    clip_skel, clip = _bvh_skeleton("makehuman_walk1.bvh")
+    axis, Q = upright_turn(clip_skel)
+    assert axis == "+z"
+    stood, stood_clip = turned_motion(clip_skel, clip, Q)
+    np.testing.assert_allclose(forward_kinematics(stood, stood_clip)[..., :3, 3],
+                               forward_kinematics(clip_skel, clip)[..., :3, 3] @ Q.T, atol=1e-9)
+    c = load_character("cmu_mb")
+    played = adapt_motion(c.skeleton, clip_skel, clip)
+    P = forward_kinematics(c.skeleton, played)[..., :3, 3]
+    Pc = forward_kinematics(clip_skel, clip)[..., :3, 3]
+    s, k = c.skeleton.index, clip_skel.index
+    for side, theirs in (("Left", "L"), ("Right", "R")):
+        mine = _angle(P, s(f"{side}UpLeg"), s(f"{side}Leg"), s(f"{side}Foot"))
+        clips = _angle(Pc, k(f"UpLeg_{theirs}"), k(f"LoLeg_{theirs}"), k(f"Foot_{theirs}"))
+        assert np.ptp(clips) > 20
+        np.testing.assert_allclose(mine, clips, atol=1e-3)
+    assert np.all(P[:, s("Head"), 1] > P[:, s("LeftFoot"), 1] + 10)          # standing, not lying: y up

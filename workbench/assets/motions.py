@@ -32,7 +32,7 @@ from .roles import structural_roles
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["MOTIONS", "REQUIRED_ROLES", "generate_motion", "find_roles", "body_axes"]
+__all__ = ["MOTIONS", "REQUIRED_ROLES", "generate_motion", "find_roles", "roles_by_name", "body_axes"]
 
 MOTIONS = ("walk", "wave", "squat")
 
@@ -62,6 +62,25 @@ def _strip(name: str) -> str:
     return name.split(":", 1)[-1]
 
 
+def roles_by_name(skeleton: Skeleton) -> dict:
+    """The roles the name table gives the skeleton's joints (maybe not all that :data:`REQUIRED_ROLES` lists).
+
+    Examples
+    --------
+    >>> from workbench.model import Skeleton
+    >>> roles_by_name(Skeleton(["mixamorig:Hips", "Knee"], [-1, 0], [[0, 9, 0], [0, -4, 0]]))
+    {'pelvis': 0}
+    """
+    by_name = {_strip(n): j for j, n in enumerate(skeleton.names) if not skeleton.end_sites[j]}
+    roles = {}
+    for role, names in _ROLE_NAMES.items():
+        for n in names:
+            if n in by_name and by_name[n] not in roles.values():
+                roles[role] = by_name[n]
+                break
+    return roles
+
+
 def find_roles(skeleton: Skeleton) -> dict:
     """Map body roles to joint indices: by name, else from the skeleton's shape.
 
@@ -82,13 +101,7 @@ def find_roles(skeleton: Skeleton) -> dict:
         If a role a motion needs (pelvis, legs, arms) has no joint of that name and
         the skeleton's shape is not a recognisable humanoid either.
     """
-    by_name = {_strip(n): j for j, n in enumerate(skeleton.names) if not skeleton.end_sites[j]}
-    roles = {}
-    for role, names in _ROLE_NAMES.items():
-        for n in names:
-            if n in by_name and by_name[n] not in roles.values():
-                roles[role] = by_name[n]
-                break
+    roles = roles_by_name(skeleton)
     missing = [r for r in REQUIRED_ROLES if r not in roles]
     if not missing:
         return roles

@@ -24,11 +24,13 @@ its hierarchy and rest pose instead:
   ``Right`` in its joint names.
 
 The rest pose must stand upright along +y with the arms away from the head (an A- or
-T-pose), as every rig this package reads does.
+T-pose), as every rig this package reads does. A skeleton that lies along another axis
+(MakeHuman 1.0's BVH files stand along +z) is turned upright by :func:`upright_turn`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -37,7 +39,7 @@ from ..errors import WorkbenchError
 from ..model import Skeleton
 from ..skinning import joint_positions
 
-__all__ = ["structural_roles", "LIMB_PROPORTIONS", "SHOULDER_OFFSET"]
+__all__ = ["structural_roles", "upright_turn", "LIMB_PROPORTIONS", "SHOULDER_OFFSET"]
 
 #: segment lengths in fractions of the body height (Winter 2009, fig. 4.1): the
 #: proximal segment (hip -> knee, shoulder -> elbow) and the distal one (knee -> ankle,
@@ -275,3 +277,73 @@ def _left(skeleton: Skeleton, P: np.ndarray, limbs: dict, feet: tuple, pelvis: i
         return lateral / np.linalg.norm(lateral)
     raise WorkbenchError("structural roles: the feet have no toe joints and the joint names do not say left and "
                          "right; cannot tell left from right")
+
+
+#: the quarter and half turns that take +y, +z, -z, +x, -x, -y onto +y
+_UPRIGHT_TURNS = {
+    "+y": np.eye(3),
+    "+z": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
+    "-z": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
+    "+x": np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]]),
+    "-x": np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]),
+    "-y": np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]),
+}
+
+
+def upright_turn(skeleton: Skeleton) -> tuple[str, np.ndarray]:
+    """The axis a skeleton stands along, and the rotation that stands it along +y.
+
+    A skeleton whose rest pose spans at least half as much along y as along its longest
+    axis is taken to stand along +y (the rotation is the identity, and nothing is tried).
+    Otherwise each other axis is tried: the skeleton turned so that it points up, and
+    :func:`structural_roles` asked to find a body in it; the one axis where it does is
+    the answer.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+
+    Returns
+    -------
+    axis : str
+        ``"+y"``, ``"+z"``, ``"-z"``, ``"+x"``, ``"-x"`` or ``"-y"``.
+    Q : (3, 3) float64
+        The rotation taking `axis` onto +y: ``joint_positions(turned) = joint_positions(skeleton) @ Q.T``.
+
+    Raises
+    ------
+    WorkbenchError
+        The skeleton lies along another axis and no axis, or more than one, shows a body.
+
+    Examples
+    --------
+    >>> from workbench.model import Skeleton
+    >>> parents = [-1, 0, 1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 11, 9, 13, 14, 9]
+    >>> offsets = np.array([[0, 9, 0], [1, 0, 0], [0, -4, 0], [0, -4, 0], [0, -1, 1],
+    ...                     [-1, 0, 0], [0, -4, 0], [0, -4, 0], [0, -1, 1], [0, 4, 0], [2, 0, 0], [3, 0, 0],
+    ...                     [2.5, 0, 0], [-2, 0, 0], [-3, 0, 0], [-2.5, 0, 0], [0, 3, 0]], dtype=float)
+    >>> lying = Skeleton(list("abcdefghijklmnopq"), parents, offsets[:, [0, 2, 1]] * [1, -1, 1])   # y -> +z
+    >>> axis, Q = upright_turn(lying)
+    >>> axis, Q.astype(int).tolist()
+    ('+z', [[1, 0, 0], [0, 0, 1], [0, -1, 0]])
+    """
+    extent = np.ptp(joint_positions(skeleton), axis=0)
+    if extent[1] > 0 and extent[1] >= 0.5 * float(extent.max()):
+        return "+y", np.eye(3)
+    found = []
+    for axis, Q in _UPRIGHT_TURNS.items():
+        if axis == "+y":
+            continue
+        turned = dataclasses.replace(skeleton, offsets=skeleton.offsets @ Q.T,
+                                     rest_rotations=Q @ skeleton.rest_rotations @ Q.T)
+        try:
+            structural_roles(turned)
+        except WorkbenchError:
+            continue
+        found.append((axis, Q.copy()))
+    if len(found) != 1:
+        raise WorkbenchError(f"upright: the skeleton does not stand along +y (extent x, y, z {extent[0]:.3g}, "
+                             f"{extent[1]:.3g}, {extent[2]:.3g}), and "
+                             + ("no other axis shows a body" if not found else
+                                f"{' and '.join(a for a, _ in found)} both show one"))
+    return found[0]

@@ -33,7 +33,8 @@ import logging
 
 import numpy as np
 
-from ..assets.motions import REQUIRED_ROLES, find_roles
+from ..assets.motions import REQUIRED_ROLES, find_roles, roles_by_name
+from ..assets.roles import upright_turn
 from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
 from ..skinning import joint_positions, rest_world_transforms
@@ -41,7 +42,7 @@ from ..skinning import joint_positions, rest_world_transforms
 logger = logging.getLogger(__name__)
 
 __all__ = ["leg_length", "root_scale", "heading_of", "heading_rotation", "retarget_motion", "match_joints",
-           "parse_names_map", "adapt_motion"]
+           "parse_names_map", "adapt_motion", "turned_motion"]
 
 
 def leg_length(skeleton: Skeleton) -> float:
@@ -309,6 +310,50 @@ def _rotation_between(U: np.ndarray, V: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
 
 
+def turned_motion(skeleton: Skeleton, motion: Motion, Q) -> tuple[Skeleton, Motion]:
+    """A skeleton and its motion turned as a whole by the rotation `Q`.
+
+    Offsets and translations are turned (``o Q^T``), rest and motion rotations
+    conjugated (``Q R Q^T``), so that every joint's position in every frame is
+    ``Q`` times the original's and every world rotation ``Q W Q^T``.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+    motion : Motion
+        ``(frames, J)`` of `skeleton`.
+    Q : (3, 3) float
+        A rotation.
+
+    Returns
+    -------
+    (Skeleton, Motion)
+        New objects; the inputs are unchanged.
+
+    Examples
+    --------
+    >>> s = Skeleton(["hip", "knee"], [-1, 0], [[0.0, 0, 1], [0, 0, -0.5]])
+    >>> Q = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])           # +z onto +y
+    >>> s2, m2 = turned_motion(s, Motion.rest(s), Q)
+    >>> joint_positions(s2, m2)[0].round(6).tolist()
+    [[0.0, 1.0, 0.0], [0.0, 0.5, 0.0]]
+    """
+    Q = np.asarray(Q, dtype=np.float64)
+    if Q.shape != (3, 3) or not np.allclose(Q @ Q.T, np.eye(3), atol=1e-9) or np.linalg.det(Q) < 0:
+        raise WorkbenchError(f"turned_motion: Q must be a (3, 3) rotation, got {Q.tolist()}")
+    motion.check_skeleton(skeleton)
+    turned = dataclasses.replace(skeleton, offsets=skeleton.offsets @ Q.T,
+                                 rest_rotations=Q @ skeleton.rest_rotations @ Q.T)
+    return turned, dataclasses.replace(motion, rotations=Q @ motion.rotations @ Q.T,
+                                       translations=motion.translations @ Q.T)
+
+
+def _by_shape(skeleton: Skeleton) -> bool:
+    """Whether :func:`find_roles` reads this skeleton's parts from its shape (its names do not give them all)."""
+    named = roles_by_name(skeleton)
+    return not all(r in named for r in REQUIRED_ROLES)
+
+
 def _roles(skeleton: Skeleton) -> dict:
     """:func:`workbench.assets.motions.find_roles`, or ``{}`` for a skeleton whose parts neither names nor shape show."""
     try:
@@ -326,6 +371,9 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     Taking its local rotations as they are would add the difference of the two rests
     to every frame. Here every bone points where the clip's bone points:
 
+    * a clip whose skeleton does not stand along +y (MakeHuman 1.0's BVH files stand along
+      +z) is first turned to (:func:`workbench.assets.roles.upright_turn`,
+      :func:`turned_motion`), where `up` is +y;
     * joints are matched by name (:func:`match_joints`), then by body part where both rigs'
       parts are found (:func:`workbench.assets.motions.find_roles`, by name or from the
       rig's shape: MakeHuman's ``upperleg01.L`` plays CMU's ``LeftUpLeg``, and so does
@@ -387,9 +435,27 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     motion.check_skeleton(motion_skeleton)
     up = np.asarray(up, dtype=np.float64)
     up = up / np.linalg.norm(up)
+    if np.allclose(up, [0.0, 1.0, 0.0]):
+        # a clip recorded standing along another axis (MakeHuman 1.0's BVH files: +z) is stood up first
+        try:
+            axis, Q = upright_turn(motion_skeleton)
+        except WorkbenchError:
+            axis = "+y"                              # no axis shows a body: the names alone decide below
+        if axis != "+y":
+            logger.info("motion %r: its skeleton stands along %s; turned to stand along +y", motion.name, axis)
+            motion_skeleton, motion = turned_motion(motion_skeleton, motion, Q)
     J = skeleton.n_joints
     match = match_joints(skeleton.names, motion_skeleton.names, names_map=names_map)
     roles, roles_m = _roles(skeleton), _roles(motion_skeleton)
+    if _by_shape(skeleton) or _by_shape(motion_skeleton):
+        # parts read from a rig's shape beat a name that happens to match: MakeHuman 1.0's "Hips" carries
+        # only the legs (its "Root" the body), and its "Spine1" is CMU's "LowerBack"; what names_map pairs stays
+        given = {skeleton.names.index(n) for n in (names_map or {})}
+        for role, j in roles.items():
+            k = roles_m.get(role)
+            if k is not None and j not in given and match[j] != k and k not in match[list(given)]:
+                match[match == k] = -1
+                match[j] = k
     for role, j in roles.items():                    # names first; then the body parts both rigs have
         k = roles_m.get(role)
         if k is not None and match[j] < 0 and k not in match:
