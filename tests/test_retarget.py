@@ -14,7 +14,7 @@ from workbench.assets.synthetic import synthetic_character
 from workbench.model import Motion, Skeleton, Skin
 from workbench.skinning import forward_kinematics, joint_positions, linear_blend_skinning, rest_inverse_bind
 from workbench.stages.orientation import transferred_skeleton
-from workbench.stages.retarget import leg_length, retarget_motion, root_scale
+from workbench.stages.retarget import leg_length, retarget_motion, root_scale, turned_motion
 
 Q = Rotation.from_euler("zyx", [40, -25, 60], degrees=True).as_matrix()
 
@@ -427,12 +427,16 @@ def test_adapt_motion_refuses_what_it_cannot_match(humanoid):
                  ("lowerarm01.L", "wrist.L"), ("spine05", "spine03")):     # the limbs point as the named clip's
         u, v = (Z[:, skel.index(b)] - Z[:, skel.index(a)] for Z in (X, Y))
         np.testing.assert_allclose(u, v, atol=1e-9)
-    # lying (z up), it has only its names
-    lying = clip_skel.offsets[:, [0, 2, 1]]
+    # with every joint at one point it shows no body along any axis, and has only its names
+    shapeless = np.zeros_like(clip_skel.offsets)
     with pytest.raises(WorkbenchError, match="no joint named 'root' \\(the root\\)"):
-        adapt_motion(skel, dataclasses.replace(clip_skel, names=names, offsets=lying), motion)
+        adapt_motion(skel, dataclasses.replace(clip_skel, names=names, offsets=shapeless), motion)
     with pytest.raises(WorkbenchError, match="no joint named as 13 of the skeleton's 15 joints with children"):
-        adapt_motion(skel, dataclasses.replace(clip_skel, names=few, offsets=lying), motion)
+        adapt_motion(skel, dataclasses.replace(clip_skel, names=few, offsets=shapeless), motion)
+    # laid on its back (turned so that its y runs along +z), it is stood up again and plays as standing
+    Q = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    back, back_motion = turned_motion(dataclasses.replace(clip_skel, names=few), motion, Q)
+    np.testing.assert_allclose(joint_positions(skel, adapt_motion(skel, back, back_motion)), X, atol=1e-9)
     swapped = list(clip_skel.names)              # the left knee's name on the right knee and back
     a, b = skel.index("lowerleg01.L"), skel.index("lowerleg01.R")
     swapped[a], swapped[b] = swapped[b], swapped[a]

@@ -183,3 +183,119 @@ def test_a_clip_standing_along_z_is_stood_up_and_played_knee_for_knee():
         assert np.ptp(clips) > 20
         np.testing.assert_allclose(mine, clips, atol=1e-3)
     assert np.all(P[:, s("Head"), 1] > P[:, s("LeftFoot"), 1] + 10)          # standing, not lying: y up
+
+
+# ------------------------------------------------------------------ rigs with more than a body
+def _rig(name):
+    from workbench.assets.makehuman import load_rig
+    return load_rig(name).skeleton
+
+
+def _with_joints(skel, new):
+    """`skel` with joints added: (name, parent name or None, world position, end site); rest frames identity."""
+    from workbench.skinning import rest_world_transforms
+    names, parents, offsets = list(skel.names), list(skel.parents), list(skel.offsets)
+    rests, ends = list(skel.rest_rotations), list(skel.end_sites)
+    for name, parent, where, end in new:
+        W = rest_world_transforms(Skeleton(names, parents, np.array(offsets), rest_rotations=np.array(rests),
+                                           end_sites=np.array(ends)))
+        p = -1 if parent is None else names.index(parent)
+        offsets.append(np.asarray(where, float) if p < 0 else W[p, :3, :3].T @ (np.asarray(where, float) - W[p, :3, 3]))
+        names.append(name), parents.append(p), rests.append(np.eye(3)), ends.append(end)
+    return Skeleton(names, parents, np.array(offsets), rest_rotations=np.array(rests), end_sites=np.array(ends))
+
+
+def _at(skel, name):
+    from workbench.skinning import joint_positions
+    return joint_positions(skel)[skel.index(name)]
+
+
+def _extras():
+    """The game-engine rig with what real rigs carry beside the body, each case a skeleton."""
+    base = _rig("game_engine")
+    floor = min(_at(base, f"ball_{x}")[1] for x in "lr")
+    lerp = lambda a, b, t: (1 - t) * _at(base, a) + t * _at(base, b)
+    height = float(np.ptp([_at(base, n)[1] for n in base.names]))
+    return base, {
+        # a heel below the toes, behind the ankle: the toes, not the lowest leaf, say where forward is
+        "heels": [(f"heel_{x}", f"foot_{x}", _at(base, f"foot_{x}") * [1, 0, 1] + [0, floor - 0.1, -0.6], True)
+                  for x in "lr"],
+        "ground marker": [("ground", "Root", _at(base, "Root") * [1, 0, 1] + [0, floor - 0.2, 0], True)],
+        "tail 0.4 of the height": [("tail", "pelvis", _at(base, "pelvis") + [0, 0, -0.4 * height], True)],
+        "forearm twist joints": [(f"lowerarm_twist_{x}", f"lowerarm_{x}", lerp(f"lowerarm_{x}", f"hand_{x}", 0.7), False)
+                                 for x in "lr"],
+        "ik feet on the floor": [("ik_root", "Root", _at(base, "Root"), False)]
+        + [(f"ik_foot_{x}", "ik_root", _at(base, f"foot_{x}") * [1, 0, 1] + [0, floor, 0], True) for x in "lr"],
+    }
+
+
+@pytest.mark.parametrize("case", ["heels", "ground marker", "tail 0.4 of the height", "forearm twist joints",
+                                  "ik feet on the floor"])
+def test_joints_beside_the_body_do_not_move_its_parts(case):
+    base, extras = _extras()
+    skel = _with_joints(base, extras[case])
+    assert structural_roles(skel) == find_roles(base)
+    assert find_roles(_renamed(skel)) == find_roles(base)
+
+
+def test_a_hand_without_fingers_beside_a_forearm_twist_joint():
+    base = _rig("game_engine")
+    keep = [j for j in range(base.n_joints)
+            if not base.names[j].startswith(("index", "middle", "pinky", "ring", "thumb"))]
+    from workbench.skinning import joint_positions
+    P = joint_positions(base)[keep]
+    parents = [keep.index(base.parents[j]) if base.parents[j] >= 0 else -1 for j in keep]
+    mitten = Skeleton([base.names[j] for j in keep], parents,
+                      np.array([P[i] - (P[p] if p >= 0 else 0) for i, p in enumerate(parents)]),
+                      end_sites=base.end_sites[keep])
+    lerp = lambda a, b, t: (1 - t) * _at(mitten, a) + t * _at(mitten, b)
+    mitten = _with_joints(mitten, [(f"lowerarm_twist_{x}", f"lowerarm_{x}", lerp(f"lowerarm_{x}", f"hand_{x}", 0.7),
+                                    False) for x in "lr"])
+    roles = _named(mitten, structural_roles(mitten))
+    assert (roles["upper_arm.L"], roles["lower_arm.L"], roles["hand.L"]) == ("upperarm_l", "lowerarm_l", "hand_l")
+
+
+def test_arms_hanging_straight_down_are_still_arms():
+    from scipy.spatial.transform import Rotation
+    from workbench.skinning import joint_positions
+    base = _rig("mixamo")
+    P = joint_positions(base)
+    for side, sign in (("Left", 1.0), ("Right", -1.0)):
+        top = base.index(f"mixamorig:{side}Arm")
+        d = P[base.index(f"mixamorig:{side}ForeArm")] - P[top]
+        drop = np.degrees(np.arctan2(-d[1], abs(d[0])))                # how far below horizontal it rests
+        R = Rotation.from_euler("z", -sign * (90 - drop), degrees=True).as_matrix()
+        below = [j for j in range(base.n_joints) if top in _ancestors(base, j) or j == top]
+        P[below] = (P[below] - P[top]) @ R.T + P[top]
+    hanging = Skeleton(base.names, base.parents,
+                       np.array([P[j] - (P[p] if p >= 0 else 0) for j, p in enumerate(base.parents)]),
+                       end_sites=base.end_sites)
+    assert structural_roles(_renamed(hanging)) == find_roles(base)
+
+
+def _ancestors(skel, j):
+    out = []
+    while skel.parents[j] >= 0:
+        j = int(skel.parents[j])
+        out.append(j)
+    return out
+
+
+@pytest.mark.parametrize("axis", ["+y", "+z", "-z", "+x", "-x", "-y"])
+@pytest.mark.parametrize("heading", [0, 90])
+def test_a_rig_standing_along_any_axis_is_found_and_stood_up(axis, heading):
+    from scipy.spatial.transform import Rotation
+    from workbench.assets.motions import roles_by_name
+    from workbench.assets.roles import upright_turn
+    from workbench.stages.retarget import turned_motion
+    from workbench.model import Motion
+    base = _rig("cmu_mb")
+    turn = Rotation.from_euler("y", heading, degrees=True).as_matrix()
+    from workbench.assets.roles import _UPRIGHT_TURNS
+    Q = _UPRIGHT_TURNS[axis].T @ turn                     # stand it along `axis`, facing `heading`
+    lying, _ = turned_motion(base, Motion.rest(base), Q)
+    named_axis, _ = upright_turn(lying, roles=roles_by_name(lying))
+    shape_axis, back = upright_turn(_renamed(lying))
+    assert named_axis == shape_axis == axis
+    stood, _ = turned_motion(_renamed(lying), Motion.rest(lying), back)
+    assert structural_roles(stood) == find_roles(base)

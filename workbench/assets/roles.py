@@ -129,15 +129,32 @@ def structural_roles(skeleton: Skeleton) -> dict:
             stack.extend(children[k])
         return out
 
-    # the feet: the lowest leaf, and the lowest one whose common ancestor with it stands a
-    # fifth of the height above it (another toe of the same foot branches off near the floor)
+    def limb_joints(base: int, tip: int) -> int:
+        """The joints below `base` on the way to `tip`, end sites not counted."""
+        path = chain(tip)
+        return sum(not skeleton.end_sites[j] for j in path[path.index(base) + 1:])
+
+    # the feet: the lowest pair of leaves whose branches part more than a fifth of the height above
+    # them (another toe of the same foot parts near the floor) and hold a hip, a knee and an ankle
+    # each (a marker on the floor under the root holds none)
     by_height = sorted(leaves, key=lambda j: (P[j, 1], j))
-    f1 = by_height[0]
-    f2 = next((j for j in by_height[1:] if common(f1, j) >= 0 and P[common(f1, j), 1] - P[f1, 1] > 0.2 * height),
-              None)
-    if f2 is None:
+    feet = None
+    for f1 in by_height:
+        for f2 in by_height:
+            if f2 == f1 or P[f2, 1] < P[f1, 1] or (P[f2, 1] == P[f1, 1] and f2 < f1):
+                continue
+            c = common(f1, f2)
+            if c >= 0 and min(P[c, 1] - P[f1, 1], P[c, 1] - P[f2, 1]) > 0.2 * height \
+                    and limb_joints(c, f1) >= 3 and limb_joints(c, f2) >= 3:
+                feet = (f1, f2)
+                break
+        if feet is not None:
+            break
+    if feet is None:
         raise WorkbenchError("structural roles: no two feet (leaves near the floor on branches that part above "
-                             "the knees); the skeleton is not a recognisable humanoid")
+                             "the knees, each with a hip, a knee and an ankle); the skeleton is not a "
+                             "recognisable humanoid")
+    f1, f2 = feet
     pelvis = common(f1, f2)
     # where the spine hangs from a joint above the legs' (MakeHuman's old Root -> Hips, Root -> Spine1),
     # the pelvis is that joint, the one that carries the whole body
@@ -150,14 +167,33 @@ def structural_roles(skeleton: Skeleton) -> dict:
     if not upper:
         raise WorkbenchError(f"structural roles: the skeleton has nothing above the legs' joint "
                              f"{skeleton.names[common(f1, f2)]!r}")
-    # the hands: the two leaves farthest apart across the body (fingertips of an A- or T-pose)
+    # the hands: the two leaves farthest apart across the body (fingertips), on two branches of a
+    # joint above the pelvis whose third branch holds the head (the highest leaf), so that neither a
+    # head nor a tail passes for a hand; a rig without a head joint is searched without that rule
     flat = P[:, [0, 2]]
-    h1, h2 = max(((a, b) for a in upper for b in upper if a < b),
-                 key=lambda ab: (np.linalg.norm(flat[ab[0]] - flat[ab[1]]), -ab[0], -ab[1]), default=(None, None))
-    chest = common(h1, h2) if h1 is not None else -1
-    if chest < 0 or chest in (h1, h2) or P[chest, 1] <= P[pelvis, 1]:
+    top = max(upper, key=lambda j: (P[j, 1], -j))
+    pairs = sorted(((a, b) for a in upper for b in upper if a < b),
+                   key=lambda ab: (-np.linalg.norm(flat[ab[0]] - flat[ab[1]]), ab[0], ab[1]))
+
+    def arms_of(a: int, b: int, head: int | None):
+        c = common(a, b)
+        if c < 0 or c in (a, b) or P[c, 1] <= P[pelvis, 1]:
+            return None
+        if head is not None:
+            if head in (a, b) or head not in subtree(c):
+                return None
+            branches = {_branch(c, a, parents), _branch(c, b, parents)}
+            if len(branches) < 2 or _branch(c, head, parents) in branches:
+                return None
+        return c
+
+    found = next(((a, b, c) for a, b in pairs if (c := arms_of(a, b, top)) is not None), None)
+    if found is None:
+        found = next(((a, b, c) for a, b in pairs if (c := arms_of(a, b, None)) is not None), None)
+    if found is None:
         raise WorkbenchError("structural roles: no two arms branching from one joint above the pelvis; the rest "
                              "pose must stand upright (+y) with the arms away from the body")
+    h1, h2, chest = found
     arm_sets = [subtree(_branch(chest, h, parents)) for h in (h1, h2)]
     heads = [j for j in upper if j in subtree(chest) and not any(j in s for s in arm_sets)]
     head_leaf = max(heads, key=lambda j: (P[j, 1], -j)) if heads else None
@@ -195,6 +231,19 @@ def structural_roles(skeleton: Skeleton) -> dict:
     return roles
 
 
+def _leaves_below(skeleton: Skeleton, j: int) -> list:
+    """The leaves of `j`'s subtree (`j` itself if it has no children)."""
+    out, stack = [], [j]
+    while stack:
+        k = stack.pop()
+        kids = skeleton.children(k)
+        if len(kids):
+            stack.extend(int(c) for c in kids)
+        else:
+            out.append(k)
+    return sorted(out)
+
+
 def _branch(base: int, tip: int, parents: np.ndarray) -> int:
     """The child of `base` on the way to `tip`."""
     j = tip
@@ -215,9 +264,9 @@ def _proximal_middle_distal(path: list, P: np.ndarray, height: float, kind: str,
     n = len(path)
     distal = range(2, n)
     if kind == "arm":
-        # a hand with fingers: the wrist is the last joint where the chain branches (the fingers part
-        # there; a twist bone beside the forearm branches earlier)
-        forks = [m for m in range(2, n) if sum(not skeleton.end_sites[c] for c in skeleton.children(path[m])) > 1]
+        # a hand with fingers: the wrist is the last joint where two or more chains part (the fingers; a
+        # twist bone beside the forearm is a single joint, not a chain)
+        forks = [m for m in range(2, n) if sum(len(skeleton.children(c)) > 0 for c in skeleton.children(path[m])) > 1]
         if forks:
             distal = forks[-1:]
     best, best_score = None, np.inf
@@ -240,7 +289,7 @@ def _proximal_middle_distal(path: list, P: np.ndarray, height: float, kind: str,
     return best
 
 
-_LEFT_TOKENS, _RIGHT_TOKENS = {"l", "left", "lft"}, {"r", "right", "rt", "rgt"}
+_LEFT_TOKENS, _RIGHT_TOKENS = {"l", "left", "lft", "lt"}, {"r", "right", "rt", "rgt"}
 
 
 def _side_of_name(name: str) -> int:
@@ -256,9 +305,11 @@ def _left(skeleton: Skeleton, P: np.ndarray, limbs: dict, feet: tuple, pelvis: i
     toes = []
     for f in feet:
         _, (_, _, ankle) = limbs[f]
-        d = P[f] - P[ankle]
-        d = d - _UP * (d @ _UP)
-        toes.append(d)
+        # the leaf of the foot farthest from the ankle across the floor: the toes reach farther than a heel
+        ends = [j for j in _leaves_below(skeleton, ankle)]
+        d = P[ends] - P[ankle]
+        d = d - np.outer(d @ _UP, _UP)
+        toes.append(d[int(np.argmax(np.linalg.norm(d, axis=1)))])
     forward = np.sum(toes, axis=0)
     size = float(np.ptp(P[:, 1]))
     if all(np.linalg.norm(t) > 0.02 * size for t in toes) and np.linalg.norm(forward) > 0.02 * size:
@@ -284,24 +335,28 @@ _UPRIGHT_TURNS = {
     "+y": np.eye(3),
     "+z": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
     "-z": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
-    "+x": np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]]),
-    "-x": np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]),
+    "+x": np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]),
+    "-x": np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]]),
     "-y": np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]),
 }
 
 
-def upright_turn(skeleton: Skeleton) -> tuple[str, np.ndarray]:
+def upright_turn(skeleton: Skeleton, *, roles: dict | None = None) -> tuple[str, np.ndarray]:
     """The axis a skeleton stands along, and the rotation that stands it along +y.
 
-    A skeleton whose rest pose spans at least half as much along y as along its longest
-    axis is taken to stand along +y (the rotation is the identity, and nothing is tried).
-    Otherwise each other axis is tried: the skeleton turned so that it points up, and
-    :func:`structural_roles` asked to find a body in it; the one axis where it does is
+    With `roles` (the parts its joint names give: pelvis, feet, head ...), the axis is the
+    one the body's line from the feet up (to the head, the neck, the chest or the pelvis,
+    the first it has) runs along most. Without, the skeleton stands along +y if
+    :func:`structural_roles` finds a body in it as it is; otherwise each other axis is
+    tried (the skeleton turned so that it points up) and the one where a body is found is
     the answer.
 
     Parameters
     ----------
     skeleton : Skeleton
+    roles : dict of str to int, keyword-only, optional
+        Role to joint index, with ``foot.L``, ``foot.R`` (or the lower legs) and one of
+        ``head``, ``neck``, ``spine_high``, ``pelvis``.
 
     Returns
     -------
@@ -313,7 +368,8 @@ def upright_turn(skeleton: Skeleton) -> tuple[str, np.ndarray]:
     Raises
     ------
     WorkbenchError
-        The skeleton lies along another axis and no axis, or more than one, shows a body.
+        `roles` lack the feet or a joint above them, or, without `roles`, no axis, or
+        more than one, shows a body.
 
     Examples
     --------
@@ -326,24 +382,35 @@ def upright_turn(skeleton: Skeleton) -> tuple[str, np.ndarray]:
     >>> axis, Q = upright_turn(lying)
     >>> axis, Q.astype(int).tolist()
     ('+z', [[1, 0, 0], [0, 0, 1], [0, -1, 0]])
+    >>> upright_turn(lying, roles={"foot.L": 3, "foot.R": 7, "head": 16})[0]
+    '+z'
     """
-    extent = np.ptp(joint_positions(skeleton), axis=0)
-    if extent[1] > 0 and extent[1] >= 0.5 * float(extent.max()):
-        return "+y", np.eye(3)
+    P = joint_positions(skeleton)
+    if roles is not None:
+        feet = [roles.get(f"foot.{s}", roles.get(f"lower_leg.{s}")) for s in "LR"]
+        top = next((roles[r] for r in ("head", "neck", "spine_high", "pelvis") if r in roles), None)
+        if None in feet or top is None:
+            raise WorkbenchError("upright: the roles need both feet (or lower legs) and a head, neck, chest or "
+                                 "pelvis")
+        v = P[top] - P[feet].mean(axis=0)
+        k = int(np.argmax(np.abs(v)))
+        axis = ("+" if v[k] > 0 else "-") + "xyz"[k]
+        return axis, _UPRIGHT_TURNS[axis].copy()
     found = []
     for axis, Q in _UPRIGHT_TURNS.items():
-        if axis == "+y":
-            continue
         turned = dataclasses.replace(skeleton, offsets=skeleton.offsets @ Q.T,
                                      rest_rotations=Q @ skeleton.rest_rotations @ Q.T)
         try:
             structural_roles(turned)
         except WorkbenchError:
             continue
+        if axis == "+y":
+            return axis, Q.copy()                     # standing as it is: nothing else is tried
         found.append((axis, Q.copy()))
     if len(found) != 1:
-        raise WorkbenchError(f"upright: the skeleton does not stand along +y (extent x, y, z {extent[0]:.3g}, "
+        extent = np.ptp(P, axis=0)
+        raise WorkbenchError(f"upright: no body stands along +y in the skeleton (extent x, y, z {extent[0]:.3g}, "
                              f"{extent[1]:.3g}, {extent[2]:.3g}), and "
-                             + ("no other axis shows a body" if not found else
-                                f"{' and '.join(a for a, _ in found)} both show one"))
+                             + ("no other axis shows one" if not found else
+                                f"{' and '.join(a for a, _ in found)} all show one"))
     return found[0]

@@ -372,8 +372,9 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     to every frame. Here every bone points where the clip's bone points:
 
     * a clip whose skeleton does not stand along +y (MakeHuman 1.0's BVH files stand along
-      +z) is first turned to (:func:`workbench.assets.roles.upright_turn`,
-      :func:`turned_motion`), where `up` is +y;
+      +z) is first turned to (:func:`workbench.assets.roles.upright_turn`, by the line from
+      its feet to its head where its names give the parts, else by where its shape shows a
+      body; :func:`turned_motion`), where `up` is +y;
     * joints are matched by name (:func:`match_joints`), then by body part where both rigs'
       parts are found (:func:`workbench.assets.motions.find_roles`, by name or from the
       rig's shape: MakeHuman's ``upperleg01.L`` plays CMU's ``LeftUpLeg``, and so does
@@ -437,8 +438,9 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     up = up / np.linalg.norm(up)
     if np.allclose(up, [0.0, 1.0, 0.0]):
         # a clip recorded standing along another axis (MakeHuman 1.0's BVH files: +z) is stood up first
+        named = roles_by_name(motion_skeleton)
         try:
-            axis, Q = upright_turn(motion_skeleton)
+            axis, Q = upright_turn(motion_skeleton, roles=named if all(r in named for r in REQUIRED_ROLES) else None)
         except WorkbenchError:
             axis = "+y"                              # no axis shows a body: the names alone decide below
         if axis != "+y":
