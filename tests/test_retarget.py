@@ -12,9 +12,10 @@ from workbench import WorkbenchError
 from workbench.assets.motions import generate_motion
 from workbench.assets.synthetic import synthetic_character
 from workbench.model import Motion, Skeleton, Skin
-from workbench.skinning import forward_kinematics, joint_positions, linear_blend_skinning, rest_inverse_bind
+from workbench.skinning import (forward_kinematics, joint_positions, linear_blend_skinning, rest_inverse_bind,
+                                turned_motion)
 from workbench.stages.orientation import transferred_skeleton
-from workbench.stages.retarget import leg_length, retarget_motion, root_scale, turned_motion
+from workbench.stages.retarget import leg_length, retarget_motion, root_scale
 
 Q = Rotation.from_euler("zyx", [40, -25, 60], degrees=True).as_matrix()
 

@@ -165,7 +165,8 @@ def test_a_clip_standing_along_z_is_stood_up_and_played_knee_for_knee():
     """MakeHuman 1.0's walk (Z up, ``UpLeg_L``, zero-length ``__*`` helpers) on MakeHuman's cmu_mb rig."""
     from workbench.assets.makehuman import load_character
     from workbench.assets.roles import upright_turn
-    from workbench.stages.retarget import adapt_motion, turned_motion
+    from workbench.stages.retarget import adapt_motion
+    from workbench.skinning import turned_motion
     clip_skel, clip = _bvh_skeleton("makehuman_walk1.bvh")
     axis, Q = upright_turn(clip_skel)
     assert axis == "+z"
@@ -287,7 +288,7 @@ def test_a_rig_standing_along_any_axis_is_found_and_stood_up(axis, heading):
     from scipy.spatial.transform import Rotation
     from workbench.assets.motions import roles_by_name
     from workbench.assets.roles import upright_turn
-    from workbench.stages.retarget import turned_motion
+    from workbench.skinning import turned_motion
     from workbench.model import Motion
     base = _rig("cmu_mb")
     turn = Rotation.from_euler("y", heading, degrees=True).as_matrix()

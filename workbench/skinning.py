@@ -18,7 +18,7 @@ from .model import Character, Motion, Skeleton, Skin
 __all__ = [
     "forward_kinematics", "rest_world_transforms", "rest_inverse_bind", "skinning_matrices",
     "linear_blend_skinning", "pose_mesh", "joint_positions", "bake_rest_rotations",
-    "bind_pose_character",
+    "bind_pose_character", "turned_motion",
 ]
 
 
@@ -233,3 +233,41 @@ def bind_pose_character(character: Character, *, tol: float = 1e-5) -> Character
         motion = dataclasses.replace(motion, rotations=Rn)
     return dataclasses.replace(character, mesh=character.mesh.with_vertices(V), skeleton=new_skel,
                                skin=new_skin, motion=motion)
+
+
+def turned_motion(skeleton: Skeleton, motion: Motion, Q) -> tuple[Skeleton, Motion]:
+    """A skeleton and its motion turned as a whole by the rotation `Q`.
+
+    Offsets and translations are turned (``o Q^T``), rest and motion rotations
+    conjugated (``Q R Q^T``), so that every joint's position in every frame is
+    ``Q`` times the original's and every world rotation ``Q W Q^T``.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+    motion : Motion
+        ``(frames, J)`` of `skeleton`.
+    Q : (3, 3) float
+        A rotation.
+
+    Returns
+    -------
+    (Skeleton, Motion)
+        New objects; the inputs are unchanged.
+
+    Examples
+    --------
+    >>> s = Skeleton(["hip", "knee"], [-1, 0], [[0.0, 0, 1], [0, 0, -0.5]])
+    >>> Q = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])           # +z onto +y
+    >>> s2, m2 = turned_motion(s, Motion.rest(s), Q)
+    >>> joint_positions(s2, m2)[0].round(6).tolist()
+    [[0.0, 1.0, 0.0], [0.0, 0.5, 0.0]]
+    """
+    Q = np.asarray(Q, dtype=np.float64)
+    if Q.shape != (3, 3) or not np.allclose(Q @ Q.T, np.eye(3), atol=1e-9) or np.linalg.det(Q) < 0:
+        raise WorkbenchError(f"turned_motion: Q must be a (3, 3) rotation, got {Q.tolist()}")
+    motion.check_skeleton(skeleton)
+    turned = dataclasses.replace(skeleton, offsets=skeleton.offsets @ Q.T,
+                                 rest_rotations=Q @ skeleton.rest_rotations @ Q.T)
+    return turned, dataclasses.replace(motion, rotations=Q @ motion.rotations @ Q.T,
+                                       translations=motion.translations @ Q.T)

@@ -30,14 +30,13 @@ T-pose), as every rig this package reads does. A skeleton that lies along anothe
 
 from __future__ import annotations
 
-import dataclasses
 import re
 
 import numpy as np
 
 from ..errors import WorkbenchError
-from ..model import Skeleton
-from ..skinning import joint_positions
+from ..model import Motion, Skeleton
+from ..skinning import joint_positions, turned_motion
 
 __all__ = ["structural_roles", "upright_turn", "LIMB_PROPORTIONS", "SHOULDER_OFFSET"]
 
@@ -398,8 +397,7 @@ def upright_turn(skeleton: Skeleton, *, roles: dict | None = None) -> tuple[str,
         return axis, _UPRIGHT_TURNS[axis].copy()
     found = []
     for axis, Q in _UPRIGHT_TURNS.items():
-        turned = dataclasses.replace(skeleton, offsets=skeleton.offsets @ Q.T,
-                                     rest_rotations=Q @ skeleton.rest_rotations @ Q.T)
+        turned, _ = turned_motion(skeleton, Motion.rest(skeleton), Q)
         try:
             structural_roles(turned)
         except WorkbenchError:

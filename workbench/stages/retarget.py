@@ -37,12 +37,12 @@ from ..assets.motions import REQUIRED_ROLES, find_roles, roles_by_name
 from ..assets.roles import upright_turn
 from ..errors import WorkbenchError
 from ..model import Motion, Skeleton
-from ..skinning import joint_positions, rest_world_transforms
+from ..skinning import joint_positions, rest_world_transforms, turned_motion
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["leg_length", "root_scale", "heading_of", "heading_rotation", "retarget_motion", "match_joints",
-           "parse_names_map", "adapt_motion", "turned_motion"]
+           "parse_names_map", "adapt_motion"]
 
 
 def leg_length(skeleton: Skeleton) -> float:
@@ -310,44 +310,6 @@ def _rotation_between(U: np.ndarray, V: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
 
 
-def turned_motion(skeleton: Skeleton, motion: Motion, Q) -> tuple[Skeleton, Motion]:
-    """A skeleton and its motion turned as a whole by the rotation `Q`.
-
-    Offsets and translations are turned (``o Q^T``), rest and motion rotations
-    conjugated (``Q R Q^T``), so that every joint's position in every frame is
-    ``Q`` times the original's and every world rotation ``Q W Q^T``.
-
-    Parameters
-    ----------
-    skeleton : Skeleton
-    motion : Motion
-        ``(frames, J)`` of `skeleton`.
-    Q : (3, 3) float
-        A rotation.
-
-    Returns
-    -------
-    (Skeleton, Motion)
-        New objects; the inputs are unchanged.
-
-    Examples
-    --------
-    >>> s = Skeleton(["hip", "knee"], [-1, 0], [[0.0, 0, 1], [0, 0, -0.5]])
-    >>> Q = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])           # +z onto +y
-    >>> s2, m2 = turned_motion(s, Motion.rest(s), Q)
-    >>> joint_positions(s2, m2)[0].round(6).tolist()
-    [[0.0, 1.0, 0.0], [0.0, 0.5, 0.0]]
-    """
-    Q = np.asarray(Q, dtype=np.float64)
-    if Q.shape != (3, 3) or not np.allclose(Q @ Q.T, np.eye(3), atol=1e-9) or np.linalg.det(Q) < 0:
-        raise WorkbenchError(f"turned_motion: Q must be a (3, 3) rotation, got {Q.tolist()}")
-    motion.check_skeleton(skeleton)
-    turned = dataclasses.replace(skeleton, offsets=skeleton.offsets @ Q.T,
-                                 rest_rotations=Q @ skeleton.rest_rotations @ Q.T)
-    return turned, dataclasses.replace(motion, rotations=Q @ motion.rotations @ Q.T,
-                                       translations=motion.translations @ Q.T)
-
-
 def _by_shape(skeleton: Skeleton) -> bool:
     """Whether :func:`find_roles` reads this skeleton's parts from its shape (its names do not give them all)."""
     named = roles_by_name(skeleton)
@@ -374,7 +336,7 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     * a clip whose skeleton does not stand along +y (MakeHuman 1.0's BVH files stand along
       +z) is first turned to (:func:`workbench.assets.roles.upright_turn`, by the line from
       its feet to its head where its names give the parts, else by where its shape shows a
-      body; :func:`turned_motion`), where `up` is +y;
+      body; :func:`workbench.skinning.turned_motion`), where `up` is +y;
     * joints are matched by name (:func:`match_joints`), then by body part where both rigs'
       parts are found (:func:`workbench.assets.motions.find_roles`, by name or from the
       rig's shape: MakeHuman's ``upperleg01.L`` plays CMU's ``LeftUpLeg``, and so does
@@ -434,13 +396,14 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     from .. import skinning
 
     motion.check_skeleton(motion_skeleton)
+    named_m = roles_by_name(motion_skeleton)
+    clip_by_shape = not all(r in named_m for r in REQUIRED_ROLES)       # find_roles reads its parts from its shape
     up = np.asarray(up, dtype=np.float64)
     up = up / np.linalg.norm(up)
     if np.allclose(up, [0.0, 1.0, 0.0]):
         # a clip recorded standing along another axis (MakeHuman 1.0's BVH files: +z) is stood up first
-        named = roles_by_name(motion_skeleton)
         try:
-            axis, Q = upright_turn(motion_skeleton, roles=named if all(r in named for r in REQUIRED_ROLES) else None)
+            axis, Q = upright_turn(motion_skeleton, roles=None if clip_by_shape else named_m)
         except WorkbenchError:
             axis = "+y"                              # no axis shows a body: the names alone decide below
         if axis != "+y":
@@ -449,7 +412,7 @@ def adapt_motion(skeleton: Skeleton, motion_skeleton: Skeleton, motion: Motion, 
     J = skeleton.n_joints
     match = match_joints(skeleton.names, motion_skeleton.names, names_map=names_map)
     roles, roles_m = _roles(skeleton), _roles(motion_skeleton)
-    if _by_shape(skeleton) or _by_shape(motion_skeleton):
+    if _by_shape(skeleton) or clip_by_shape:
         # parts read from a rig's shape beat a name that happens to match: MakeHuman 1.0's "Hips" carries
         # only the legs (its "Root" the body), and its "Spine1" is CMU's "LowerBack"; what names_map pairs stays
         given = {skeleton.names.index(n) for n in (names_map or {})}
