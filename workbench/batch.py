@@ -793,9 +793,12 @@ def add_source_arguments(p, *, required: bool) -> None:
     p.add_argument("--skeleton", default=None, help="a BVH with the source's hierarchy and motion (optional)")
     p.add_argument("--motion", default=None,
                    help="a BVH motion (optional): of the source's skeleton, or of another one (a mocap clip), "
-                        "then played by bone directions")
+                        "then played by bone directions, its joints paired by name, else by body part (from "
+                        "known names or the rig's shape); a clip standing along another axis (z up) is stood "
+                        "up first")
     p.add_argument("--motion-names", default=None, metavar="SRC=CLIP,...",
-                   help="source joints and the motion's joints that play them, where the names differ")
+                   help="source joints and the motion's joints that play them, where neither names nor body "
+                        "parts pair them")
 
 
 def add_batch_parser(subparsers):
