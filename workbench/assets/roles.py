@@ -121,12 +121,7 @@ def structural_roles(skeleton: Skeleton) -> dict:
         return ca[k - 1]
 
     def subtree(j: int) -> set:
-        out, stack = set(), [j]
-        while stack:
-            k = stack.pop()
-            out.add(k)
-            stack.extend(children[k])
-        return out
+        return _subtree(children, j)
 
     def limb_joints(base: int, tip: int) -> int:
         """The joints below `base` on the way to `tip`, end sites not counted."""
@@ -159,7 +154,8 @@ def structural_roles(skeleton: Skeleton) -> dict:
     # the pelvis is that joint, the one that carries the whole body
     while True:
         leg_sets = [subtree(_branch(pelvis, f, parents)) for f in (f1, f2)]
-        upper = [j for j in leaves if j in subtree(pelvis) and not any(j in s for s in leg_sets)]
+        body = subtree(pelvis)
+        upper = [j for j in leaves if j in body and not any(j in s for s in leg_sets)]
         if upper or parents[pelvis] < 0:
             break
         pelvis = int(parents[pelvis])
@@ -171,6 +167,7 @@ def structural_roles(skeleton: Skeleton) -> dict:
     # head nor a tail passes for a hand; a rig without a head joint is searched without that rule
     flat = P[:, [0, 2]]
     top = max(upper, key=lambda j: (P[j, 1], -j))
+    above_top = set(chain(top))                      # the joints whose subtree holds the head
     pairs = sorted(((a, b) for a in upper for b in upper if a < b),
                    key=lambda ab: (-np.linalg.norm(flat[ab[0]] - flat[ab[1]]), ab[0], ab[1]))
 
@@ -179,7 +176,7 @@ def structural_roles(skeleton: Skeleton) -> dict:
         if c < 0 or c in (a, b) or P[c, 1] <= P[pelvis, 1]:
             return None
         if head is not None:
-            if head in (a, b) or head not in subtree(c):
+            if head in (a, b) or c not in above_top:
                 return None
             branches = {_branch(c, a, parents), _branch(c, b, parents)}
             if len(branches) < 2 or _branch(c, head, parents) in branches:
@@ -194,7 +191,8 @@ def structural_roles(skeleton: Skeleton) -> dict:
                              "pose must stand upright (+y) with the arms away from the body")
     h1, h2, chest = found
     arm_sets = [subtree(_branch(chest, h, parents)) for h in (h1, h2)]
-    heads = [j for j in upper if j in subtree(chest) and not any(j in s for s in arm_sets)]
+    above = subtree(chest)
+    heads = [j for j in upper if j in above and not any(j in s for s in arm_sets)]
     head_leaf = max(heads, key=lambda j: (P[j, 1], -j)) if heads else None
 
     limbs = {}
@@ -204,7 +202,7 @@ def structural_roles(skeleton: Skeleton) -> dict:
             path = path[path.index(base) + 1:]
             limbs[tip] = (kind, _proximal_middle_distal(path, P, height, kind, skeleton, base))
 
-    left = _left(skeleton, P, limbs, (f1, f2), pelvis)
+    left = _left(skeleton, P, limbs, (f1, f2), pelvis, children)
     roles = {"pelvis": pelvis}
     for tip, (kind, (a, b, c)) in limbs.items():
         anchor = pelvis if kind == "leg" else chest
@@ -230,17 +228,14 @@ def structural_roles(skeleton: Skeleton) -> dict:
     return roles
 
 
-def _leaves_below(skeleton: Skeleton, j: int) -> list:
-    """The leaves of `j`'s subtree (`j` itself if it has no children)."""
-    out, stack = [], [j]
+def _subtree(children: list, j: int) -> set:
+    """`j` and every joint below it (`children[k]`: the children of joint `k`)."""
+    out, stack = set(), [j]
     while stack:
         k = stack.pop()
-        kids = skeleton.children(k)
-        if len(kids):
-            stack.extend(int(c) for c in kids)
-        else:
-            out.append(k)
-    return sorted(out)
+        out.add(k)
+        stack.extend(children[k])
+    return out
 
 
 def _branch(base: int, tip: int, parents: np.ndarray) -> int:
@@ -299,13 +294,13 @@ def _side_of_name(name: str) -> int:
     return int(left) - int(right)
 
 
-def _left(skeleton: Skeleton, P: np.ndarray, limbs: dict, feet: tuple, pelvis: int) -> np.ndarray:
+def _left(skeleton: Skeleton, P: np.ndarray, limbs: dict, feet: tuple, pelvis: int, children: list) -> np.ndarray:
     """``(3,)``: the body's left, ``up x forward`` with forward the toes' way, else from the names."""
     toes = []
     for f in feet:
         _, (_, _, ankle) = limbs[f]
         # the leaf of the foot farthest from the ankle across the floor: the toes reach farther than a heel
-        ends = [j for j in _leaves_below(skeleton, ankle)]
+        ends = sorted(j for j in _subtree(children, ankle) if not children[j])
         d = P[ends] - P[ankle]
         d = d - np.outer(d @ _UP, _UP)
         toes.append(d[int(np.argmax(np.linalg.norm(d, axis=1)))])
