@@ -282,6 +282,59 @@ def test_lbfgs_input_is_checked():
         minimize_lbfgs(E.value_and_gradient, np.zeros((4, 3)), preconditioner=factorize(sp.identity(3)))
 
 
+@pytest.mark.parametrize("how", ["plain", "preconditioned", "exact"])
+def test_more_variables_than_nlopt_takes_are_solved_a_coordinate_at_a_time(how, fairing, monkeypatch):
+    """Above NLOPT_MAX_VARIABLES a QuadraticEnergy's columns are solved one after the other: the same
+    minimum as one solve over all of them, every column's evaluations counted."""
+    import workbench.solvers as solvers
+
+    energy, operator, X0 = fairing
+    if how == "plain":                               # plain L-BFGS on the bi-Laplacian would take thousands
+        d = np.logspace(0, 2, 200)
+        energy = QuadraticEnergy(sp.diags(d).tocsr(), np.random.default_rng(1).normal(size=(200, 3)), 5.0)
+        X0 = np.zeros((200, 3))
+    _, direct = solve_direct(energy)
+    kwargs = {"plain": {}, "preconditioned": dict(preconditioner=factorize(operator)),
+              "exact": dict(preconditioner=factorize(energy.A))}[how]
+    X_one, one = minimize_lbfgs(energy, X0, stage="fairing", **kwargs)
+    monkeypatch.setattr(solvers, "NLOPT_MAX_VARIABLES", X0.size - 1)
+    seen = []
+    X_cols, cols = minimize_lbfgs(energy, X0, stage="fairing", callback=lambda k, e, X: seen.append(X.shape), **kwargs)
+    assert cols.converged and cols.evaluations == len(cols.energies) == len(seen) > one.evaluations
+    assert set(seen) == {X0.shape}                     # the callback sees whole X, as without the split
+    assert abs(cols.energy - direct.energy) <= 1e-9 * abs(direct.energy)
+    assert cols.energy == pytest.approx(energy.value(X_cols), rel=1e-10)
+    assert np.abs(X_cols - X_one).max() <= 1e-5 * np.abs(X_one).max()
+
+
+def test_more_variables_than_nlopt_takes_are_refused_where_the_columns_may_be_coupled(monkeypatch):
+    import workbench.solvers as solvers
+
+    E = QuadraticEnergy(sp.diags([1.0, 10.0, 100.0]).tocsr(), np.ones((3, 2)), 0.0)
+    monkeypatch.setattr(solvers, "NLOPT_MAX_VARIABLES", 5)
+    with pytest.raises(WorkbenchError, match=r"^fitting: 6 variables, more than nlopt's L-BFGS takes in one solve "
+                                             r"\(5\), and an energy that is not a QuadraticEnergy"):
+        minimize_lbfgs(E.value_and_gradient, np.zeros((3, 2)), stage="fitting")
+    monkeypatch.setattr(solvers, "NLOPT_MAX_VARIABLES", 2)
+    with pytest.raises(WorkbenchError, match=r"6 variables, .* \(2\), and 3 rows; decimate the mesh"):
+        minimize_lbfgs(E, np.zeros((3, 2)), stage="fitting")
+
+
+def test_a_solve_beyond_nlopts_int_overflow_succeeds():
+    """nlopt 2.11's LD_LBFGS fails at once beyond 2149633 variables (-999 n overflows an int in Luksan's
+    PLIS); 800000 x 3 of them, a dense scan's fairing, are solved column by column."""
+    from workbench.solvers import NLOPT_MAX_VARIABLES
+
+    n = 800_000
+    assert 3 * n > NLOPT_MAX_VARIABLES == 2149633
+    B = np.random.default_rng(0).normal(size=(n, 3))
+    A = sp.diags(np.linspace(1.0, 2.0, n)).tocsr()
+    E = QuadraticEnergy(A, B, 0.0, name="scan")
+    X, info = minimize_lbfgs(E, np.zeros((n, 3)), preconditioner=factorize(A), stage="fairing")
+    assert info.converged and info.evaluations <= 9
+    assert np.abs(X - B / np.linspace(1.0, 2.0, n)[:, None]).max() < 1e-9
+
+
 @pytest.mark.assets
 def test_preconditioned_lbfgs_on_the_makehuman_body():
     from workbench.assets.makehuman import load_body_mesh

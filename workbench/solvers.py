@@ -58,7 +58,7 @@ from .errors import WorkbenchError
 
 __all__ = [
     "LeastSquaresTerm", "QuadraticEnergy", "Factor", "FACTORIZATION_METHODS", "factorize", "SolveInfo", "solve_direct",
-    "change_of_variables", "minimize_lbfgs", "fairing_like_problem",
+    "change_of_variables", "minimize_lbfgs", "NLOPT_MAX_VARIABLES", "fairing_like_problem",
 ]
 
 FACTORIZATION_METHODS = ("auto", "cholmod", "splu")
@@ -875,6 +875,29 @@ def _released(z, grad):
     raise WorkbenchError("L-BFGS: a kept optimiser ran without an objective")
 
 
+NLOPT_MAX_VARIABLES = 2_147_483_647 // 999
+"""The most variables one nlopt ``LD_LBFGS`` solve can take: 2149633 (nlopt 2.11). Luksan's PLIS,
+which nlopt runs for it, sets its restart counter to ``-999 * n`` in a C ``int``; beyond this ``n``
+that overflows and the solve fails at its first step (``FAILURE`` after one evaluation). A fairing of a
+source and a target of more than 716544 vertices together, or the fitting of a source of more than
+about 239000 vertices (unknowns: vertices and fourth vertices, times 3 coordinates), is larger;
+:func:`minimize_lbfgs` then solves the coordinates one at a time."""
+
+
+def _column(objective: Callable, back: Callable, Z: np.ndarray, col: int) -> tuple[Callable, Callable]:
+    """`objective` and `back` as functions of column `col` of ``Z`` (an ``(n, 1)`` array), the other
+    columns held at ``Z``'s (which the caller updates as each column is solved)."""
+    def embed(zc):
+        W = Z.copy()
+        W[:, col] = zc[:, 0]
+        return W
+
+    def objective_col(zc):
+        value, G = objective(embed(zc))
+        return value, np.asarray(G)[:, col:col + 1]
+    return objective_col, (lambda zc: back(embed(zc)))
+
+
 def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor | None = None,
                    ftol_rel: float = 1e-12, xtol_rel: float = 0.0, maxeval: int = 10_000,
                    memory: int | None = None, gtol_rel: float = 1e-6, stage: str = "L-BFGS",
@@ -900,7 +923,8 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
         itself, so keep the energy's constant term (``QuadraticEnergy.c``).
     maxeval : int, keyword-only
         Cap on evaluations; reaching it is not an error (``converged=False``):
-        the thesis' early-stopped fairing uses it on purpose.
+        the thesis' early-stopped fairing uses it on purpose. Where the
+        coordinates are solved one at a time (below), the cap is per coordinate.
     memory : int, keyword-only, optional
         L-BFGS vector storage (nlopt's heuristic by default).
     gtol_rel : float, keyword-only
@@ -924,7 +948,18 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
     ------
     WorkbenchError
         A NaN or infinite energy or gradient, an nlopt failure code, or a
-        roundoff stop far from a minimum, naming `stage` and the iteration.
+        roundoff stop far from a minimum, naming `stage` and the iteration;
+        more than :data:`NLOPT_MAX_VARIABLES` variables in an energy that is not
+        a :class:`QuadraticEnergy`.
+
+    Notes
+    -----
+    One nlopt solve takes at most :data:`NLOPT_MAX_VARIABLES` variables. A
+    :class:`QuadraticEnergy` with more (a dense scan's fairing) is separable by
+    column, ``E(X) = sum_d (x_d^T A x_d - 2 b_d^T x_d) + c``, and so is its
+    change of variables, which acts on the rows: its columns are then solved one
+    after the other, each holding the others at their latest values, which
+    reaches the same minimum. The info sums their evaluations.
 
     Examples
     --------
@@ -964,43 +999,73 @@ def minimize_lbfgs(value_and_gradient: Callable, X0, *, preconditioner: Factor |
         method = f"lbfgs+{preconditioner.method}"
     if preconditioner is not None:
         objective, back, z0 = _unit_hessian(objective, back, z0)
-    tracker = _Tracker(objective, X0.shape, stage, callback, back)
+    columns = [None]                                  # None: one solve over every variable
+    if X0.size > NLOPT_MAX_VARIABLES:
+        if not quadratic or X0.shape[0] > NLOPT_MAX_VARIABLES:
+            what = (f"{X0.shape[0]} rows" if quadratic else
+                    "an energy that is not a QuadraticEnergy (so not known to be separable by column)")
+            raise WorkbenchError(f"{stage}: {X0.size} variables, more than nlopt's L-BFGS takes in one solve "
+                                 f"({NLOPT_MAX_VARIABLES}), and {what}; decimate the mesh")
+        columns = list(range(X0.shape[1]))
+    Z = np.array(z0, dtype=np.float64).reshape(X0.shape)
+    trackers, results = [], []
     # a preconditioner serves every outer iteration of a fit: its optimiser is made once (nlopt's
     # set-up of a 120k-variable LD_LBFGS costs 2 ms of the 13 ms a fitting solve spends in nlopt);
     # popped while in use, so two threads never share one
     opt = preconditioner.__dict__.pop("_nlopt", None) if preconditioner is not None else None
-    if opt is None or opt.get_dimension() != X0.size:
-        opt = nlopt.opt(nlopt.LD_LBFGS, X0.size)
-    tracker.opt = opt
-    opt.set_min_objective(tracker)
-    opt.set_ftol_rel(float(ftol_rel))
-    opt.set_xtol_rel(float(xtol_rel))
-    opt.set_maxeval(int(maxeval))
-    opt.set_vector_storage(0 if memory is None else int(memory))        # 0: nlopt's heuristic
     try:
-        result = _run(opt, tracker, z0.ravel(), stage, gtol_rel)
+        for col in columns:
+            if col is None:
+                f, f_back, shape, where = objective, back, X0.shape, stage
+            else:
+                (f, f_back), shape = _column(objective, back, Z, col), (X0.shape[0], 1)
+                where = f"{stage}, coordinate {col}"
+            tracker = _Tracker(f, shape, where, callback, f_back)
+            size = int(np.prod(shape))
+            if opt is None or opt.get_dimension() != size:
+                opt = nlopt.opt(nlopt.LD_LBFGS, size)
+            tracker.opt = opt
+            opt.set_min_objective(tracker)
+            opt.set_ftol_rel(float(ftol_rel))
+            opt.set_xtol_rel(float(xtol_rel))
+            opt.set_maxeval(int(maxeval))
+            opt.set_vector_storage(0 if memory is None else int(memory))        # 0: nlopt's heuristic
+            try:
+                result = _run(opt, tracker, (Z if col is None else Z[:, col]).ravel(), where, gtol_rel)
+            finally:
+                # break the cycle opt -> objective (tracker) -> opt: the garbage collector cannot free
+                # nlopt's C++ object through it, which kept ~750 MB per MakeHuman transfer alive; a kept
+                # optimiser lets go of the objective too (it holds the energy and the preconditioner)
+                tracker.opt = None
+                opt.set_min_objective(_released)
+            if tracker.best_z is None:
+                raise WorkbenchError(f"{where}: nlopt stopped before evaluating the energy (result {result})")
+            if col is None:
+                Z = tracker.best_z.reshape(X0.shape)
+            else:
+                Z[:, col] = tracker.best_z
+            trackers.append(tracker)
+            results.append(result)
+            if result == nlopt.FORCED_STOP:           # the callback asked to stop: not the other columns
+                break
     finally:
-        # break the cycle opt -> objective (tracker) -> opt: the garbage collector cannot free
-        # nlopt's C++ object through it, which kept ~750 MB per MakeHuman transfer alive; a kept
-        # optimiser lets go of the objective too (it holds the energy and the preconditioner)
-        tracker.opt = None
-        opt.set_min_objective(_released)
-        if preconditioner is not None:
+        if preconditioner is not None and opt is not None:
             preconditioner._nlopt = opt
-    if tracker.best_z is None:
-        raise WorkbenchError(f"{stage}: nlopt stopped before evaluating the energy (result {result})")
-    X = np.array(back(tracker.best_z.reshape(X0.shape)))
+    X = np.array(back(Z))
     if not np.all(np.isfinite(X)):
-        raise WorkbenchError(f"{stage}: non-finite solution at iteration {tracker.improvements}")
+        raise WorkbenchError(f"{stage}: non-finite solution at iteration {sum(t.improvements for t in trackers)}")
     if preconditioner is not None:
         # an outer iteration restarting from this X need not map it into Y again (one solve saved)
-        preconditioner._last = (X.copy(), _UNIT * tracker.best_z.reshape(X0.shape))
-    converged = result in _CONVERGED or result in (nlopt.FAILURE, nlopt.ROUNDOFF_LIMITED)
-    info = SolveInfo(stage=stage, method=method, energy=tracker.best, iterations=tracker.improvements,
-                     evaluations=len(tracker.energies), seconds=time.perf_counter() - start,
-                     energies=np.array(tracker.energies), result=int(result),
-                     result_name=_RESULT_NAMES.get(result, str(result)), converged=bool(converged),
-                     gradient_norm=tracker.relative_gradient())
+        preconditioner._last = (X.copy(), _UNIT * Z)
+    ok = [r in _CONVERGED or r in (nlopt.FAILURE, nlopt.ROUNDOFF_LIMITED) for r in results]
+    result = next((r for r, good in zip(results, ok) if not good), results[-1])
+    last = trackers[-1]
+    energies = np.concatenate([np.array(t.energies) for t in trackers])
+    info = SolveInfo(stage=stage, method=method, energy=last.best, iterations=sum(t.improvements for t in trackers),
+                     evaluations=len(energies), seconds=time.perf_counter() - start, energies=energies,
+                     result=int(result), result_name=_RESULT_NAMES.get(result, str(result)),
+                     converged=bool(all(ok)) and len(results) == len(columns),
+                     gradient_norm=max(t.relative_gradient() for t in trackers))
     return X, info
 
 

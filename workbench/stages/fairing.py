@@ -212,7 +212,7 @@ class Fairing(Stage):
             elif p.form == "flow":
                 X_new, info = solvers.minimize_lbfgs(step, X, preconditioner=factor, stage=where)
             else:
-                X_new, info = solvers.minimize_lbfgs(energy.value_and_gradient, X, preconditioner=None,
+                X_new, info = solvers.minimize_lbfgs(energy, X, preconditioner=None,
                                                      maxeval=p.thesis_lbfgs_iterations, stage=where)
             if not np.all(np.isfinite(X_new)):
                 raise WorkbenchError(f"{where}: the solve gave non-finite positions")
