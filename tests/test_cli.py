@@ -135,6 +135,9 @@ def test_transfer_options_set_the_fast_preset_and_refine_passes_override_it():
     given = params("--fast", "--refine-passes", "1")              # that many refits, on every target
     assert given["refine_passes"] == 1 and "refine_where" not in given and given["rest_frames"] == "aligned"
     assert params("--fast", "--skin-method", "closest")["method"] == "closest"
+    assert "max_target_vertices" not in params()                   # the pipeline's default, 100000
+    assert params("--max-target-vertices", "50000")["max_target_vertices"] == 50000
+    assert params("--max-target-vertices", "0")["max_target_vertices"] is None
 
 
 def test_demo_character_reads_back_in_pycollada_and_assimp(demo_out):

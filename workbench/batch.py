@@ -846,6 +846,9 @@ def add_batch_parser(subparsers):
                    help="the fast preset (workbench.pipeline.fast_params): no landmark-shaped rest frames, and "
                         "the refit of automatic landmarks only where the target's pose differs; a little less "
                         "accurate")
+    p.add_argument("--max-target-vertices", type=int, default=None,
+                   help="a denser target (a scan) is fitted through a copy decimated to about this many "
+                        "vertices, and the result ends on the target as given (default 100000; 0: never)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_batch)
     return p
@@ -890,6 +893,8 @@ def run_batch_args(args) -> tuple:
                                    ("refine_passes", args.refine_passes)) if v is not None}}
     if args.refine_passes is not None:             # a given count of refits holds on every target
         params.pop("refine_where", None)
+    if args.max_target_vertices is not None:
+        params["max_target_vertices"] = None if args.max_target_vertices == 0 else args.max_target_vertices
     cache = not args.no_cache
     if args.makehuman_variants is not None:
         given = [o for o, v in (("--source", args.source), ("--skeleton", args.skeleton),

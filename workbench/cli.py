@@ -145,8 +145,8 @@ def _cmd_demo(args) -> int:
     return 0
 
 
-_CORR_STAGES = ("landmarks", "landmarks (auto)", "landmarks (file)", "alignment", "posing", "fairing", "reference",
-                "fitting", "final model")
+_CORR_STAGES = ("decimation", "landmarks", "landmarks (auto)", "landmarks (file)", "alignment", "posing", "fairing",
+                "reference", "fitting", "final model")
 
 
 def transfer_params(args) -> dict:
@@ -159,6 +159,9 @@ def transfer_params(args) -> dict:
     params["refine_passes"] = args.refine_passes
     if args.refine_passes is not None:
         params.pop("refine_where", None)
+    limit = getattr(args, "max_target_vertices", None)
+    if limit is not None:
+        params["max_target_vertices"] = None if limit == 0 else limit
     return {**params, "method": args.skin_method, "max_influences": args.max_influences, "mode": args.orientation,
             "retarget": args.retarget}
 
@@ -289,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "and the refit of automatic landmarks only where the target's pose differs; on a "
                          "target in the source's pose 1.3x (given landmarks) to 2x (automatic ones) faster, "
                          "a little less accurate")
+    tr.add_argument("--max-target-vertices", type=int, default=None,
+                    help="a denser target (a scan) is fitted through a copy decimated to about this many "
+                         "vertices, and the result ends on the target as given (default 100000; 0: never)")
     tr.add_argument("--no-cache", action="store_true", help="recompute every stage")
     tr.set_defaults(func=_cmd_transfer)
 

@@ -23,6 +23,7 @@ from .model import Landmarks, Mesh
 from .stages.alignment import Alignment, AlignmentParams, AlignmentResult
 from .stages.base import Stage
 from .stages.correspondence import FinalModel, FinalModelParams, FinalModelResult
+from .stages.decimation import Decimation, DecimationParams
 from .stages.fairing import Fairing, FairingParams, FairingResult
 from .stages.fitting import Fitting, FittingParams, FittingResult
 from .stages.posing import Posing, PosingParams, PosingResult
@@ -176,14 +177,20 @@ class CorrespondenceResult:
         it kept the aligned or the posed source's.
     target_face_map : (m,) int64 or None
         Where the target had zero-area or duplicate faces, which the stages drop (logged): for
-        each face of the target they used (``faired_target``'s faces, which ``final.faces``
-        and ``landmarks`` index), its index in the target as given; None when none was dropped.
+        each face of the target they used (``final.faces`` and ``landmarks`` index them, and so
+        do ``faired_target``'s faces unless ``fit_target`` is set), its index in the target as
+        given; None when none was dropped.
     source_face_map : (m_s,) int64 or None
         The same for the source: for each face of ``new_source`` (the source's faces less its
         zero-area and duplicate ones), its index in the source as given; None when none was dropped.
     source_vertex_map : (n_s,) int64 or None
         For each vertex of ``new_source``, its index in the source as given, where vertices on no
         face (also those left on none by dropped faces) were dropped (logged); None when none was.
+    fit_target : Mesh or None
+        Where the target had more than ``max_target_vertices`` vertices
+        (:mod:`workbench.stages.decimation`): its decimated copy, which the stages up to the fit
+        used (``faired_target`` has its topology, ``refined_landmarks`` point on it), while
+        ``new_source``, ``final`` and ``landmarks`` are on the target; None otherwise.
     """
 
     new_source: Mesh
@@ -205,11 +212,13 @@ class CorrespondenceResult:
     target_face_map: np.ndarray | None = None
     source_face_map: np.ndarray | None = None
     source_vertex_map: np.ndarray | None = None
+    fit_target: Mesh | None = None
 
 
 _STAGE_PARAMS = {"alignment": AlignmentParams, "posing": PosingParams, "reference": ReferenceParams,
                  "fairing": FairingParams, "fitting": FittingParams, "final": FinalModelParams,
-                 "landmarks": AutoLandmarksParams, "refinement": RefinementParams}
+                 "landmarks": AutoLandmarksParams, "refinement": RefinementParams,
+                 "decimation": DecimationParams}
 
 
 def _route(params: dict, table: dict | None = None, *, who: str = "correspond") -> dict:
@@ -248,6 +257,7 @@ class Pipeline:
         routed = _route(params)
         self.cache = cache
         self.landmark_stage = AutoLandmarks(AutoLandmarksParams(**routed["landmarks"]), cache=cache)
+        self.decimation = Decimation(DecimationParams(**routed["decimation"]), cache=cache)
         self.alignment = Alignment(AlignmentParams(**routed["alignment"]), cache=cache)
         self.posing = Posing(PosingParams(**routed["posing"]), cache=cache)
         # estimated landmarks pose the fits' start only where the pose clearly differs, with the fine steps,
@@ -310,18 +320,32 @@ class Pipeline:
         target, target_face_map, _ = _checked(target, "target mesh")
         automatic = isinstance(landmarks, str) and landmarks == "auto"
         rows = []
+        # a dense target: the stages up to the fit use a decimated copy, the final model ends on the target
+        work, surface = target, None
+        limit = self.decimation.params.max_target_vertices
+        if limit is not None and target.n_vertices > limit:
+            dec, row = self._timed(self.decimation, "decimation", target)
+            rows.append(row)
+            if dec.decimated:
+                work, surface = dec.mesh, target
         # given landmarks name the faces of the meshes as given; found ones those of the repaired ones
-        lm, row = self._landmarks(landmarks, *((source, target) if automatic else (given_source, given_target)))
-        if not automatic:
-            lm = _on_repaired(lm, given_source, source, source_face_map, given_target, target, target_face_map)
+        # (on the decimated copy, if any: carried onto the target for the result)
+        lm, row = self._landmarks(landmarks, *((source, work) if automatic else (given_source, given_target)))
         rows.append(row)
+        if automatic:
+            lm_fit = lm
+            if surface is not None:
+                lm = _targets_onto(lm, work, surface)
+        else:
+            lm = _on_repaired(lm, given_source, source, source_face_map, given_target, target, target_face_map)
+            lm_fit = lm if surface is None else _targets_onto(lm, target, work)
         posing = self.posing_auto if automatic else self.posing
         # landmarks that a refit will re-estimate (automatic ones, or any with refine_passes > 0) are
         # provisional: their fit keeps the aligned source's rest frames; the last fit's may be the posed ones.
         # Whether a refit follows may depend on the pose (refine_where="posed"), known after the posing.
-        fit = self._fit(source, target, lm, self.fitting_auto if automatic else self.fitting, rows, "", posing,
+        fit = self._fit(source, work, lm_fit, self.fitting_auto if automatic else self.fitting, rows, "", posing,
                         posed_reference=lambda differs: not automatic and self.refinement.params.passes(
-                            automatic, differs=differs) == 0, given=not automatic)
+                            automatic, differs=differs) == 0, given=not automatic, surface=surface)
         passes = self.refinement.params.passes(automatic, differs=fit["posing"].differs)
         if automatic and passes == 0 and fit["posing"].differs:
             logger.warning(
@@ -331,12 +355,13 @@ class Pipeline:
         first, refined = None, None
         for k in range(passes):
             first = fit["final"].new_source if first is None else first
-            ref, row = self._timed(self.refinement, "landmarks (refined)", lm, source, fit["final"].new_source, target)
+            ref, row = self._timed(self.refinement, "landmarks (refined)", lm_fit, source, fit["final"].new_source,
+                                   work)
             rows.append(row)
             refined = ref.landmarks
             refit = self.fitting_refined_auto if automatic else self.fitting_refined
-            fit = self._fit(source, target, refined, refit, rows, " (refit)", posing, posed_reference=True,
-                            given=not automatic)
+            fit = self._fit(source, work, refined, refit, rows, " (refit)", posing, posed_reference=True,
+                            given=not automatic, surface=surface)
         timings = _timings(rows)
         timings["source_vertices"] = source.n_vertices
         timings["target_vertices"] = target.n_vertices
@@ -346,10 +371,12 @@ class Pipeline:
                                     alignment=al, fairing=fa, fitting=fi, final=fm, timings=timings,
                                     refined_landmarks=refined, first_fit=first, posed=po.posed, posing=po,
                                     reference=fit["reference"], target_face_map=target_face_map,
-                                    source_face_map=source_face_map, source_vertex_map=source_vertex_map)
+                                    source_face_map=source_face_map, source_vertex_map=source_vertex_map,
+                                    fit_target=None if surface is None else work)
 
     def _fit(self, source: Mesh, target: Mesh, lm: Landmarks, fitting: Fitting, rows: list, label: str,
-             posing: Posing, *, posed_reference: bool | Callable[[bool], bool], given: bool) -> dict:
+             posing: Posing, *, posed_reference: bool | Callable[[bool], bool], given: bool,
+             surface: Mesh | None = None) -> dict:
         """Alignment, posing, fairing, fitting and final model with these landmarks; appends the timing rows.
 
         With `posed_reference` (given landmarks that no refit follows, or refined ones; not raw
@@ -361,7 +388,8 @@ class Pipeline:
         the reference of `given` landmarks (or pairs refined from them) whose fit no refit follows,
         the landmark-shaped frames of :mod:`workbench.stages.reference` replace it (``rest_frames``),
         the smooth one for the last :data:`LANDMARK_LATE_ENTRIES`. A callable `posed_reference` is
-        asked once the posing has said whether the pose differs.
+        asked once the posing has said whether the pose differs. `surface`: the dense target whose
+        decimated copy `target` is, where the final model ends.
         """
         al, row = self._timed(self.alignment, "alignment" + label, source, target, lm)
         rows.append(row)
@@ -390,7 +418,8 @@ class Pipeline:
             inputs += (late,)
         fi, row = self._timed(fitting, "fitting" + label, *inputs)
         rows.append(row)
-        fm, row = self._timed(self.final, "final model" + label, fi.fitted, fa.faired_target, target)
+        fm, row = self._timed(self.final, "final model" + label, fi.fitted, fa.faired_target, target,
+                              *(() if surface is None else (surface,)))
         rows.append(row)
         return {"alignment": al, "posing": po, "fairing": fa, "fitting": fi, "final": fm, "reference": rf}
 
@@ -545,6 +574,17 @@ def _on_repaired(lm: Landmarks, given_source: Mesh, source: Mesh, source_face_ma
                      _points_on_repaired(lm.target, given_target, target, target_face_map), weights=lm.weights)
 
 
+def _targets_onto(lm: Landmarks, mesh: Mesh, other: Mesh) -> Landmarks:
+    """`lm` with its target points (on `mesh`) moved to their closest points on `other` (a decimated
+    copy of `mesh`, or the other way round); the source points and the weights stay."""
+    from .geometry.closest import ClosestPointQuery
+    from .model import SurfacePoint
+
+    hits = ClosestPointQuery(other.V, other.F).query(np.array([p.position(mesh) for p in lm.target]))
+    return Landmarks(list(lm.source), [SurfacePoint(int(f), b) for f, b in zip(hits.faces, hits.barycentric)],
+                     weights=lm.weights)
+
+
 def _points_on_repaired(points: list, given: Mesh, repaired: Mesh, face_map: np.ndarray | None) -> list:
     """Surface points of `given` as surface points of `repaired` (see :func:`_on_repaired`)."""
     from .geometry.closest import ClosestPointQuery
@@ -595,6 +635,9 @@ def correspond(source_mesh: Mesh, target_mesh: Mesh, landmarks="auto", *, cache:
         where a landmark is farther than ``pose_differs`` (the same 6 %). Where the pose
         differs and the posed source is nearly isometric to the aligned one, given and
         refined landmarks' fits keep the posed source's rest frames (:func:`fitting_reference`).
+        ``max_target_vertices`` (default 100000, None for no limit): a denser target (a scan) is
+        decimated to about that many vertices for every stage up to the fit, and the final model
+        ends on the target as given (:mod:`workbench.stages.decimation`; ``.fit_target``).
 
     Returns
     -------

@@ -93,6 +93,9 @@ class TransferResult:
             "source": self.source.name, "target": c.mesh.name,
             "source_vertices": int(self.source.mesh.n_vertices), "target_vertices": int(c.mesh.n_vertices),
             "target_faces": int(c.mesh.n_faces), "joints": int(c.skeleton.n_joints),
+            # the stages up to the fit used a decimated copy of a denser target (workbench.stages.decimation)
+            "fit_target_vertices": int(c.mesh.n_vertices if self.correspondence.fit_target is None
+                                       else self.correspondence.fit_target.n_vertices),
             "frames": int(self.motion.n_frames) if self.motion is not None else 0,
             "landmarks": int(len(self.correspondence.landmarks)),
             "max_influences": int(c.skin.max_influences),

@@ -16,6 +16,12 @@ that left 14-36 flips on those pairs, moved ~2 % of the vertices at most
 1 cm off the surface, and did not change the mean error (0.175 -> 0.173 %).
 ``FinalModelResult.kept`` marks those vertices; ``keep_unfolded=False`` is
 the thesis' plain projection.
+
+Where the stages fitted a decimated copy of a dense target
+(:mod:`workbench.stages.decimation`), the target given as ``surface`` is the
+one the new source ends on: each position evaluated on the copy is snapped
+to its closest point there, and ``faces`` / ``barycentric`` name that
+surface's faces.
 """
 
 from __future__ import annotations
@@ -62,7 +68,7 @@ class FinalModelResult:
     new_source : Mesh
         ``n`` source vertices on the target surface (source faces).
     faces : (n,) int64
-        For each source vertex, the target face it lies on.
+        For each source vertex, the target face it lies on (of ``surface`` where one was given).
     barycentric : (n, 3) float64
         Its barycentric coordinates in that face.
     residual : (n,) float64
@@ -82,19 +88,28 @@ class FinalModelResult:
 
 
 class FinalModel(Stage):
-    """``FinalModel().run(fitted, faired_target, target)`` -> :class:`FinalModelResult`."""
+    """``FinalModel().run(fitted, faired_target, target[, surface])`` -> :class:`FinalModelResult`.
+
+    `surface` (optional): the dense target whose decimated copy `target` is; the new source
+    ends on it.
+    """
 
     name = "final_model"
     version = 2
     Params = FinalModelParams
 
     @staticmethod
-    def compute(p, fitted: Mesh, faired_target: Mesh, target: Mesh) -> FinalModelResult:
+    def compute(p, fitted: Mesh, faired_target: Mesh, target: Mesh, surface: Mesh | None = None) -> FinalModelResult:
         if faired_target.n_vertices != target.n_vertices or not np.array_equal(faired_target.F, target.F):
             raise WorkbenchError("final model: B_t must have the target's topology "
                                  f"({faired_target.n_vertices} vs {target.n_vertices} vertices)")
         cp = ClosestPointQuery(faired_target.V, faired_target.F).query(fitted.V)
         V = evaluate(target, cp.faces, cp.barycentric)
+        residual = np.sqrt(cp.sqr_distance)
+        if surface is not None:
+            cp = ClosestPointQuery(surface.V, surface.F).query(V)
+            V = cp.points.copy()
+            target = surface
         if not np.all(np.isfinite(V)):
             raise WorkbenchError("final model: non-finite positions")
         kept = np.zeros(len(V), dtype=bool)
@@ -115,4 +130,4 @@ class FinalModel(Stage):
                 kept[vs] = True
         new = dataclasses.replace(fitted.with_vertices(V), name=f"new_source({target.name})")
         return FinalModelResult(new_source=new, faces=cp.faces, barycentric=cp.barycentric,
-                                residual=np.sqrt(cp.sqr_distance), kept=kept)
+                                residual=residual, kept=kept)
