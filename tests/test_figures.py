@@ -176,8 +176,8 @@ def test_run_all_runs_the_steps_in_order_keeps_going_and_writes_the_index(tmp_pa
 def test_experiment_steps_are_in_the_issue_order(tmp_path):
     for quick in (False, True):
         steps = report_index.experiment_steps(tmp_path, quick=quick)
-        assert [n for n, _ in steps] == ["correspondence", "ablation", "transfer", "solvers", "timing", "figures",
-                                         "characters"]
+        assert [n for n, _ in steps] == ["correspondence", "ablation", "transfer", "solvers", "dense", "timing",
+                                         "figures", "characters"]
         assert all(callable(f) for n, f in steps if n not in ("timing", "characters"))
 
 

@@ -12,8 +12,9 @@
                                    the correspondence benchmark: tables and plots in reports/
 ``workbench experiments transfer [--out reports] [--skin ...] [--orientation fit none]``
                                    skeleton, skin and motion against the variants' true rigs
-``workbench experiments timing | figures | characters | all``
+``workbench experiments timing | figures | characters | dense | all``
                                    timing vs vertices (thesis Fig. 6.9, 6.20), the thesis' figures,
+                                   onto CesiumMan, a dense target as it is and decimated,
                                    everything + reports/index.md
 ``workbench batch --source SRC.dae --targets DIR --out DIR [--scheduler ADDRESS] [--workers 2]``
                                    one source onto many targets on Dask distributed
@@ -348,12 +349,14 @@ def build_parser() -> argparse.ArgumentParser:
     trb.set_defaults(func=_cmd_transfer_benchmark)
     from .experiments.ablation import add_ablation_parser
     from .experiments.characters import add_characters_parser
+    from .experiments.dense import add_dense_parser
     from .experiments.figures import add_figures_parser
     from .experiments.report_index import add_all_parser
     from .experiments.timing import add_timing_parser
     add_timing_parser(esub)
     add_figures_parser(esub)
     add_characters_parser(esub)
+    add_dense_parser(esub)
     add_ablation_parser(esub)
     add_all_parser(esub)
     sol = esub.add_parser("solvers", help="factorisations, and L-BFGS against the direct solve, per size")

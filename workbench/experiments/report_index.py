@@ -45,6 +45,7 @@ _TIMING = "workbench experiments timing"
 _FIGURES = "workbench experiments figures"
 _CHARACTERS = "workbench experiments characters"
 _ABLATION = "workbench experiments ablation"
+_DENSE = "workbench experiments dense"
 _BATCH = 'python -c "from workbench.batch import measure_batch; measure_batch(8)"'
 _DEMO = "workbench demo"
 
@@ -62,6 +63,9 @@ ENTRIES = (
     Entry("Correspondence", "ablation.md", "the thesis' method as written, then our changes put back one at a "
           "time on the same pairs and landmarks: what each departure from the thesis buys", _ABLATION),
     Entry("Correspondence", "ablation.csv", "the same, one row per pair, landmark kind and step", _ABLATION),
+    Entry("Correspondence", "dense.md", "a dense target (a benchmark target subdivided to 785282 vertices, the "
+          "same surface) fitted as it is and through its decimated copy: seconds, memory, error", _DENSE),
+    Entry("Correspondence", "dense.csv", "the same as a table", _DENSE),
     Entry("Transfer", "transfer.md", "joints, bones, skin weights and deformation over the walk against the "
           "variants' true rigs, per skin method and orientation mode", _TRANSFER),
     Entry("Transfer", "transfer.csv", "the same, one row per pair and combination", _TRANSFER),
@@ -221,10 +225,11 @@ def experiment_steps(out, *, quick: bool = False) -> list:
     step without its entry point, the characters step without any of their files.
     With `quick`: correspondence, ablation and transfer on the child decimated only
     (truth landmarks; our method and the closest-point baseline; the thesis'
-    skin), solvers at 5000 vertices, timing at 1000 and 2000 vertices once,
+    skin), solvers at 5000 vertices, the dense target subdivided once (the child's, true landmarks,
+    a copy of 20000 vertices), timing at 1000 and 2000 vertices once,
     the figures at the small size.
     """
-    from . import ablation, correspondence, figures, solvers
+    from . import ablation, correspondence, dense, figures, solvers
     from . import transfer as transfer_bench
 
     out = Path(out)
@@ -240,12 +245,15 @@ def experiment_steps(out, *, quick: bool = False) -> list:
                 out=out, shapes=("child",), remeshes=("decimate",), correspondences=("ours",),
                 skin_methods=("thesis",), orientations=("fit",), progress=False, mocap=None)),
             ("solvers", lambda: solvers.run_benchmark(out=out, sizes=(5000,))),
+            ("dense", lambda: dense.run_dense(out=out, shape="child", subdivisions=1, limits=(None, 20_000),
+                                              landmark_modes=("truth",))),
         ]
     else:
         steps = [("correspondence", lambda: correspondence.run_benchmark(out=out)),
                  ("ablation", lambda: ablation.run_ablation(out=out)),
                  ("transfer", lambda: transfer_bench.run_benchmark(out=out)),
-                 ("solvers", lambda: solvers.run_benchmark(out=out))]
+                 ("solvers", lambda: solvers.run_benchmark(out=out)),
+                 ("dense", lambda: dense.run_dense(out=out))]
     steps.append(("timing", _timing_step(out, quick)))
     steps.append(("figures", lambda: figures.run_figures(size="small" if quick else "full", out=out,
                                                          progress=False)))
