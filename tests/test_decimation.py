@@ -81,6 +81,86 @@ def test_the_stage_leaves_a_target_within_the_limit_as_it_is_and_logs_a_decimati
     assert "962 vertices are more than max_target_vertices=500" in caplog.text
 
 
+def _bowtie(mesh: Mesh) -> Mesh:
+    """`mesh` less two faces that share only one vertex: two holes meet there (a non-manifold vertex)."""
+    F = mesh.F
+    v = F[len(F) // 2, 0]
+    around = np.flatnonzero((F == v).any(1))
+    f0 = around[0]
+    f1 = next(f for f in around[1:] if len(set(F[f]) & set(F[f0])) == 1)
+    keep = np.ones(len(F), dtype=bool)
+    keep[[f0, f1]] = False
+    return Mesh(mesh.V, F[keep], name="bowtie")
+
+
+def _consistent(F) -> bool:
+    H = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+    return len(np.unique(H, axis=0)) == len(H)
+
+
+def test_a_turned_over_face_is_oriented_before_the_collapses():
+    """One reversed face made libigl's qslim and decimate allocate until the process was killed; the
+    copy is made from the faces oriented the way most of them were (here in a process whose memory is
+    capped, so that the old behaviour fails instead of taking the machine)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent("""
+        import resource
+        resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))
+        import numpy as np
+        from workbench.assets.synthetic import tube_mesh
+        from workbench.model import Mesh
+        from workbench.stages.decimation import decimate_to
+        tube = tube_mesh(rings=40, segments=24)
+        F = tube.F.copy()
+        F[100] = F[100][::-1]
+        out = decimate_to(Mesh(tube.V, F, name="flipped"), 400)
+        print(out.n_vertices, out.name)
+    """)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["400", "flipped-qslim400"]
+
+    from workbench.stages.decimation import _oriented
+    tube = tube_mesh(rings=40, segments=24)
+    F = tube.F.copy()
+    F[[100, 300]] = F[[100, 300], ::-1]
+    assert not _consistent(F)
+    G = _oriented(F)
+    assert _consistent(G) and np.array_equal(G, tube.F)            # the two faces turned back, the rest kept
+    assert _oriented(tube.F) is tube.F
+
+
+def test_a_vertex_where_two_holes_meet_is_split_for_the_copy():
+    """qslim and decimate returned nothing for a target with a bowtie vertex; the copy is made with
+    that vertex split into one per fan of faces, and still lies on the target."""
+    from workbench.stages.decimation import _edge_pairs, _split_fans
+
+    dense = _bowtie(_dense(tube_mesh(rings=40, segments=24), 1))
+    pairs, manifold = _edge_pairs(dense.F)
+    V, F = _split_fans(dense.V, dense.F, pairs)
+    assert manifold and len(V) == dense.n_vertices + 1 and np.all(igl.is_vertex_manifold(F))
+    assert np.array_equal(V[F], dense.V[dense.F])                   # the same triangles
+    out = decimate_to(dense, 1000)
+    assert out is not dense and 990 <= out.n_vertices <= 1001
+    assert np.sqrt(ClosestPointQuery(dense.V, dense.F).query(out.V).sqr_distance).max() < 1e-6
+    tube = tube_mesh(rings=40, segments=24)
+    same = _split_fans(tube.V, tube.F, _edge_pairs(tube.F)[0])
+    assert same[0] is tube.V and same[1] is tube.F                  # a manifold mesh is left as it is
+
+
+def test_a_target_with_an_edge_on_three_faces_is_used_as_it_is(caplog):
+    tube = tube_mesh(rings=40, segments=24)
+    a, b = tube.F[0, :2]
+    fin = Mesh(np.vstack([tube.V, tube.V[[a, b]].mean(0) + [0.0, 0.0, 0.5]]),
+               np.vstack([tube.F, [[a, b, tube.n_vertices]]]), name="fin")
+    with caplog.at_level(logging.WARNING, logger="workbench.stages.decimation"):
+        out = decimate_to(fin, 400)
+    assert out is fin and "edge on more than two faces" in caplog.text
+
+
 @pytest.mark.parametrize("bad", [50, 1.5e5, True, "100000", -1])
 def test_the_limit_is_checked(bad):
     with pytest.raises(WorkbenchError, match="max_target_vertices must be an integer >= 100 or None"):

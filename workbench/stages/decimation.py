@@ -23,7 +23,20 @@ singular, so the vertices of such slivers are moved half-way to the centroid of 
 along their tangent plane and put back onto the target's surface, a few rounds
 (:data:`RELAX_ROUNDS`) until no sliver is left. Failing that, the copy is made by shortest-edge
 collapse (libigl ``decimate``: well-shaped triangles, a less faithful surface), and failing that too
-the target is used as it is (WARNING). Measured on the 785282-vertex target above (it is the
+the target is used as it is (WARNING).
+
+libigl's collapses need an edge-manifold, consistently oriented mesh, which the pipeline does not
+require of a target: one face turned over made ``qslim`` and ``decimate`` allocate until the process
+was killed (past 20 GB, on the benchmark's child), and a vertex where two holes touch (a "bowtie")
+made both return nothing. So the copy is made from the target with each non-manifold vertex split
+into one vertex per fan of its faces and the faces oriented consistently per component (libigl
+``bfs_orient``; each component keeps the orientation most of its faces had); where that is not
+possible (an edge on more than two faces, a non-orientable component) the target is used as it is
+(WARNING). The copy only serves the fit, so a split vertex's seam in it changes nothing the user
+gets. The checks take 2.1 s on the 785282-vertex target below (a sort of its half-edges and the
+connected components of its corners), against 15-25 s for the qslim.
+
+Measured on the 785282-vertex target above (it is the
 12272-vertex one subdivided, so flat between those vertices, which leaves qslim's collapses free to
 make slivers), decimated to 100002 vertices:
 
@@ -154,6 +167,100 @@ def _relax_slivers(U: np.ndarray, G: np.ndarray, surface) -> tuple[np.ndarray, b
     return X, bool(min_angles(X, G).min() >= MIN_ANGLE)
 
 
+def _half_edges(F: np.ndarray) -> np.ndarray:
+    """``(3 m, 2) int64``: face ``f``'s half-edges at rows ``3 f .. 3 f + 2``, from corner ``i`` to ``i + 1``."""
+    return np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+
+
+def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(order, starts, counts)``: `keys`' indices sorted by key, where each run of equal keys starts
+    in that order, and its length (a sort: numpy 2.4's ``unique`` took 7.5 s on 4.7 M keys, its sort 0.1 s)."""
+    order = np.argsort(keys, kind="stable")
+    k = keys[order]
+    starts = np.flatnonzero(np.concatenate([[True], k[1:] != k[:-1]])) if len(k) else np.zeros(0, dtype=np.int64)
+    return order, starts, np.diff(np.append(starts, len(k)))
+
+
+def _edge_keys(H: np.ndarray, n: int) -> np.ndarray:
+    return H[:, 0] * np.int64(n) + H[:, 1]
+
+
+def _edge_pairs(F: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The pairs of half-edges (rows of :func:`_half_edges`) on one undirected edge, ``(p, 2) int64``,
+    and whether every edge is on at most two faces."""
+    order, starts, counts = _groups(_edge_keys(np.sort(_half_edges(F), axis=1), int(F.max(initial=0)) + 1))
+    two = starts[counts == 2]
+    return np.stack([order[two], order[two + 1]], axis=1), bool(counts.max(initial=0) <= 2)
+
+
+def _split_fans(V: np.ndarray, F: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``V, F`` with every vertex whose faces form several fans (joined through shared edges) split
+    into one vertex per fan; a mesh without such a vertex comes back as it is."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    H = _half_edges(F)
+    tail = np.arange(len(H))                                   # corner 3 f + i: the tail of half-edge 3 f + i
+    head = 3 * (tail // 3) + (tail % 3 + 1) % 3
+    a, b = pairs[:, 0], pairs[:, 1]
+    same = H[a, 0] == H[b, 0]                                  # the two half-edges run the same way
+    rows = np.concatenate([tail[a], head[a]])
+    cols = np.concatenate([np.where(same, tail[b], head[b]), np.where(same, head[b], tail[b])])
+    G = sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(len(H), len(H)))
+    n, label = connected_components(G, directed=False)
+    if n == len(np.flatnonzero(np.bincount(F.ravel()))):      # one fan per vertex
+        return V, F
+    Vn = np.empty((n, 3))
+    Vn[label] = V[F.ravel()]
+    return Vn, label.reshape(-1, 3).astype(np.int64)
+
+
+def _oriented(F: np.ndarray) -> np.ndarray | None:
+    """``F`` oriented consistently per component (each keeps the orientation most of its faces had),
+    or None where a component cannot be; ``F`` itself where it already is."""
+    import igl
+
+    def consistent(G):
+        _, _, counts = _groups(_edge_keys(_half_edges(G), int(G.max(initial=0)) + 1))
+        return bool(counts.max(initial=0) <= 1)
+
+    if consistent(F):
+        return F
+    G, C = igl.bfs_orient(F)
+    G, C = np.asarray(G, dtype=np.int64), np.asarray(C, dtype=np.int64).ravel()
+    kept = (G == F).all(1) | (G == np.roll(F, 1, axis=1)).all(1) | (G == np.roll(F, 2, axis=1)).all(1)
+    turned = np.bincount(C, weights=~kept) > np.bincount(C) / 2
+    G = np.where(turned[C][:, None], G[:, ::-1], G)
+    return G if consistent(G) else None
+
+
+def _collapsible(mesh: Mesh) -> tuple[np.ndarray, np.ndarray] | None:
+    """``mesh``'s ``V, F`` as libigl's collapses need them (see the module docstring), or None."""
+    V, F = np.asarray(mesh.V, dtype=np.float64), np.asarray(mesh.F, dtype=np.int64)
+    pairs, manifold = _edge_pairs(F)
+    if not manifold:
+        return None
+    V, F = _split_fans(V, F, pairs)
+    F = _oriented(F)
+    return None if F is None else (V, F)
+
+
+def _collapse(how: str, V: np.ndarray, F: np.ndarray, faces: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """libigl's ``qslim`` or ``decimate`` of ``V, F`` to `faces` faces, compacted; None where it fails."""
+    import igl
+
+    try:
+        out = getattr(igl, how)(V, F, faces)
+    except (MemoryError, RuntimeError, ValueError) as exc:
+        logger.info("decimation: libigl's %s failed: %s", how, exc)
+        return None
+    U, G = out[-4:-2]
+    if np.asarray(G).ndim != 2 or len(G) == 0 or not np.all(np.isfinite(U)):
+        logger.info("decimation: libigl's %s returned no mesh", how)
+        return None
+    return _compact(U, G)
+
+
 def decimate_to(mesh: Mesh, n_vertices: int) -> Mesh:
     """``mesh`` decimated to about ``n_vertices`` vertices (see the module docstring for how).
 
@@ -167,31 +274,34 @@ def decimate_to(mesh: Mesh, n_vertices: int) -> Mesh:
     >>> tube.n_vertices, decimate_to(tube, 400).n_vertices
     (962, 400)
     """
-    import igl
-
     remove = mesh.n_vertices - int(n_vertices)
     if remove <= 0:
         return mesh
     from ..geometry.closest import ClosestPointQuery
 
-    faces = max(4, mesh.n_faces - 2 * remove)
-    U, G = _compact(*igl.qslim(mesh.V, mesh.F, faces)[-4:-2])
-    how = "qslim"
-    good = len(G) > 0 and np.all(np.isfinite(U))
-    if good and min_angles(U, G).min() < MIN_ANGLE:
-        U, good = _relax_slivers(U, G, ClosestPointQuery(mesh.V, mesh.F))
+    name = mesh.name or "the target"
+    ready = _collapsible(mesh)
+    if ready is None:
+        logger.warning("decimation: %s has an edge on more than two faces or a component that cannot be oriented, "
+                       "which libigl's collapses cannot take; it is used as it is (%d vertices)", name, mesh.n_vertices)
+        return mesh
+    V, F = ready
+    faces = max(4, len(F) - 2 * (len(V) - int(n_vertices)))
+    how, out = "qslim", _collapse("qslim", V, F, faces)
+    good = out is not None
+    if good:
+        U, G = out
+        if min_angles(U, G).min() < MIN_ANGLE:
+            U, good = _relax_slivers(U, G, ClosestPointQuery(mesh.V, mesh.F))
     if not good:
-        logger.info("decimation: quadric error left triangles with an angle under %g degrees on %s; "
-                    "collapsing the shortest edges instead", MIN_ANGLE, mesh.name or "the target")
-        U, G = _compact(*igl.decimate(mesh.V, mesh.F, faces)[-4:-2])
-        how = "decimate"
-        if len(G) and np.all(np.isfinite(U)) and min_angles(U, G).min() < MIN_ANGLE:
+        logger.info("decimation: quadric error left no copy of %s without an angle under %g degrees; "
+                    "collapsing the shortest edges instead", name, MIN_ANGLE)
+        how, out = "decimate", _collapse("decimate", V, F, faces)
+        if out is None or min_angles(*out).min() < MIN_ANGLE:
             logger.warning("decimation: no copy of %s without an angle under %g degrees; it is used as it is "
-                           "(%d vertices)", mesh.name or "the target", MIN_ANGLE, mesh.n_vertices)
+                           "(%d vertices)", name, MIN_ANGLE, mesh.n_vertices)
             return mesh
-    if G.ndim != 2 or len(G) == 0 or not np.all(np.isfinite(U)):
-        raise WorkbenchError(f"decimation: libigl's {how} failed on {mesh.name or 'the target'} "
-                             f"({mesh.n_vertices} vertices)")
+        U, G = out
     return Mesh(U, G, name=f"{mesh.name or 'target'}-{how}{len(U)}")
 
 
