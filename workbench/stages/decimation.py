@@ -265,7 +265,9 @@ def decimate_to(mesh: Mesh, n_vertices: int) -> Mesh:
     """``mesh`` decimated to about ``n_vertices`` vertices (see the module docstring for how).
 
     Each collapse removes one vertex and two faces, so the face count asked for is the faces less
-    twice the vertices to remove. Vertices left on no face are dropped.
+    twice the vertices to remove. Vertices left on no face are dropped. Where no usable copy can be
+    made (an edge on three faces, a component that cannot be oriented, libigl failing, slivers left),
+    `mesh` itself is returned and a WARNING logged.
 
     Examples
     --------
