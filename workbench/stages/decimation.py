@@ -33,8 +33,8 @@ into one vertex per fan of its faces and the faces oriented consistently per com
 ``bfs_orient``; each component keeps the orientation most of its faces had); where that is not
 possible (an edge on more than two faces, a non-orientable component) the target is used as it is
 (WARNING). The copy only serves the fit, so a split vertex's seam in it changes nothing the user
-gets. The checks take 2.1 s on the 785282-vertex target below (a sort of its half-edges and the
-connected components of its corners), against 15-25 s for the qslim.
+gets. The checks take about 2 s on the 785282-vertex target below (the grouping of its half-edges
+and the connected components of its corners), against 15-25 s for the qslim.
 
 Measured on the 785282-vertex target above (it is the
 12272-vertex one subdivided, so flat between those vertices, which leaves qslim's collapses free to
@@ -172,24 +172,15 @@ def _half_edges(F: np.ndarray) -> np.ndarray:
     return np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
 
 
-def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(order, starts, counts)``: `keys`' indices sorted by key, where each run of equal keys starts
-    in that order, and its length (a sort: numpy 2.4's ``unique`` took 7.5 s on 4.7 M keys, its sort 0.1 s)."""
-    order = np.argsort(keys, kind="stable")
-    k = keys[order]
-    starts = np.flatnonzero(np.concatenate([[True], k[1:] != k[:-1]])) if len(k) else np.zeros(0, dtype=np.int64)
-    return order, starts, np.diff(np.append(starts, len(k)))
-
-
-def _edge_keys(H: np.ndarray, n: int) -> np.ndarray:
-    return H[:, 0] * np.int64(n) + H[:, 1]
-
-
 def _edge_pairs(F: np.ndarray) -> tuple[np.ndarray, bool]:
     """The pairs of half-edges (rows of :func:`_half_edges`) on one undirected edge, ``(p, 2) int64``,
     and whether every edge is on at most two faces."""
-    order, starts, counts = _groups(_edge_keys(np.sort(_half_edges(F), axis=1), int(F.max(initial=0)) + 1))
-    two = starts[counts == 2]
+    H = np.sort(_half_edges(F), axis=1)
+    # integer keys: np.unique(..., axis=0) took 10 s on the 785282-vertex target's 4.7 M half-edges, this 0.4 s
+    _, inverse, counts = np.unique(H[:, 0] * (int(F.max(initial=0)) + 1) + H[:, 1], return_inverse=True,
+                                   return_counts=True)
+    order = np.argsort(inverse.ravel(), kind="stable")
+    two = (np.cumsum(counts) - counts)[counts == 2]
     return np.stack([order[two], order[two + 1]], axis=1), bool(counts.max(initial=0) <= 2)
 
 
@@ -220,9 +211,10 @@ def _oriented(F: np.ndarray) -> np.ndarray | None:
     or None where a component cannot be; ``F`` itself where it already is."""
     import igl
 
+    from ..geometry.checks import _edge_findings
+
     def consistent(G):
-        _, _, counts = _groups(_edge_keys(_half_edges(G), int(G.max(initial=0)) + 1))
-        return bool(counts.max(initial=0) <= 1)
+        return _edge_findings(G, int(G.max(initial=0)) + 1)["n_inconsistent_edges"] == 0
 
     if consistent(F):
         return F
