@@ -152,3 +152,22 @@ def test_agrees_with_trimesh_on_the_makehuman_body():
     hit = ClosestPointQuery(body.V, body.F).query(P)
     _, distance, _ = trimesh.proximity.closest_point(trimesh.Trimesh(body.V, body.F, process=False), P)
     assert np.allclose(np.sqrt(hit.sqr_distance), distance, atol=1e-5)
+
+
+def test_mesh_query_is_built_once_per_mesh_and_let_go_with_it():
+    import gc
+    import weakref
+
+    from workbench.geometry.closest import mesh_query
+
+    V, F = [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]]
+    m = Mesh(V, F)
+    q = mesh_query(m)
+    assert mesh_query(m) is q and mesh_query(Mesh(V, F)) is not q      # per object, not per content
+    assert q.query([[0.25, 0.25, 1.0]]).faces.tolist() == [0]
+    gone = weakref.ref(q)
+    del m, q
+    gc.collect()
+    assert gone() is None
+    with pytest.raises(WorkbenchError, match="mesh_query: expected a Mesh"):
+        mesh_query((V, F))

@@ -577,10 +577,10 @@ def _on_repaired(lm: Landmarks, given_source: Mesh, source: Mesh, source_face_ma
 def _targets_onto(lm: Landmarks, mesh: Mesh, other: Mesh) -> Landmarks:
     """`lm` with its target points (on `mesh`) moved to their closest points on `other` (a decimated
     copy of `mesh`, or the other way round); the source points and the weights stay."""
-    from .geometry.closest import ClosestPointQuery
+    from .geometry.closest import mesh_query
     from .model import SurfacePoint
 
-    hits = ClosestPointQuery(other.V, other.F).query(np.array([p.position(mesh) for p in lm.target]))
+    hits = mesh_query(other).query(np.array([p.position(mesh) for p in lm.target]))
     return Landmarks(list(lm.source), [SurfacePoint(int(f), b) for f, b in zip(hits.faces, hits.barycentric)],
                      weights=lm.weights)
 

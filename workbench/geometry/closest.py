@@ -11,6 +11,8 @@ same mesh or on any mesh of the same topology.
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 
 import igl
@@ -20,7 +22,7 @@ from ..errors import WorkbenchError
 from ..model import Mesh, _float_array, _index_array
 from .operators import mesh_arrays
 
-__all__ = ["ClosestPoints", "ClosestPointQuery", "closest_points", "evaluate", "barycentric_on_faces",
+__all__ = ["ClosestPoints", "ClosestPointQuery", "mesh_query", "closest_points", "evaluate", "barycentric_on_faces",
            "canonical_faces"]
 
 
@@ -136,6 +138,42 @@ class ClosestPointQuery:
         sqr_d, faces, points = self._tree.squared_distance(self.V, self.F, np.ascontiguousarray(P))
         return (np.asarray(sqr_d, dtype=np.float64), np.asarray(faces, dtype=np.int64),
                 np.asarray(points, dtype=np.float64))
+
+
+_MESH_QUERIES: "weakref.WeakKeyDictionary[Mesh, ClosestPointQuery]" = weakref.WeakKeyDictionary()
+_MESH_QUERIES_LOCK = threading.Lock()
+
+
+def mesh_query(mesh: Mesh) -> ClosestPointQuery:
+    """The :class:`ClosestPointQuery` of `mesh`, built once per :class:`~workbench.model.Mesh` object.
+
+    A Mesh's arrays are read-only, so its tree stays valid; it is let go with the mesh. For a dense
+    target the tree is worth keeping: building it takes 2.0 s at 785282 vertices, and the pipeline
+    asks for it in the decimation, in carrying landmarks onto the target and in every final model.
+
+    Parameters
+    ----------
+    mesh : Mesh
+
+    Returns
+    -------
+    ClosestPointQuery
+
+    Examples
+    --------
+    >>> m = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    >>> mesh_query(m) is mesh_query(m)
+    True
+    """
+    if not isinstance(mesh, Mesh):
+        raise WorkbenchError(f"mesh_query: expected a Mesh, got {type(mesh).__name__}")
+    with _MESH_QUERIES_LOCK:
+        query = _MESH_QUERIES.get(mesh)
+    if query is None:
+        query = ClosestPointQuery(mesh.V, mesh.F)
+        with _MESH_QUERIES_LOCK:
+            query = _MESH_QUERIES.setdefault(mesh, query)
+    return query
 
 
 def closest_points(P, V, F) -> ClosestPoints:

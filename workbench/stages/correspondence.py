@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import WorkbenchError
-from ..geometry.closest import ClosestPointQuery, evaluate
+from ..geometry.closest import ClosestPointQuery, evaluate, mesh_query
 from ..model import Mesh
 from .base import Stage
 
@@ -107,7 +107,7 @@ class FinalModel(Stage):
         V = evaluate(target, cp.faces, cp.barycentric)
         residual = np.sqrt(cp.sqr_distance)
         if surface is not None:
-            cp = ClosestPointQuery(surface.V, surface.F).query(V)
+            cp = mesh_query(surface).query(V)
             V = cp.points.copy()
             target = surface
         if not np.all(np.isfinite(V)):

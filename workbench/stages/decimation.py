@@ -271,7 +271,7 @@ def decimate_to(mesh: Mesh, n_vertices: int) -> Mesh:
     remove = mesh.n_vertices - int(n_vertices)
     if remove <= 0:
         return mesh
-    from ..geometry.closest import ClosestPointQuery
+    from ..geometry.closest import mesh_query
 
     name = mesh.name or "the target"
     ready = _collapsible(mesh)
@@ -286,7 +286,7 @@ def decimate_to(mesh: Mesh, n_vertices: int) -> Mesh:
     if good:
         U, G = out
         if min_angles(U, G).min() < MIN_ANGLE:
-            U, good = _relax_slivers(U, G, ClosestPointQuery(mesh.V, mesh.F))
+            U, good = _relax_slivers(U, G, mesh_query(mesh))
     if not good:
         logger.info("decimation: quadric error left no copy of %s without an angle under %g degrees; "
                     "collapsing the shortest edges instead", name, MIN_ANGLE)
